@@ -1,0 +1,3 @@
+from scvo.cli import main
+
+raise SystemExit(main())

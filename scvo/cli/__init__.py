@@ -1,0 +1,87 @@
+"""`scvo` entry point: one thin module per subcommand.
+
+Each subcommand module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``.
+Modules import nothing heavy at top level (torch, open3d, ...) so that ``scvo --help`` stays fast;
+they import the libraries inside ``run``.
+
+Errors a user can fix (bad input, missing files) are ``ValueError``/``OSError`` subclasses raised by
+the libraries; they become one line on stderr, ``scvo: error: ...``, and exit code 2. Anything else
+is a bug and keeps its traceback. ``SCVO_DEBUG=1`` shows tracebacks for every error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+# Order is the order shown in `scvo --help`.
+SUBCOMMANDS = [
+    "run",
+    "demo",
+    "synth",
+    "eval",
+    "train",
+    "eval_depth",
+    "pseudo_depth",
+    "depth",
+    "export",
+]
+
+EXIT_USAGE = 2
+
+
+class CliError(Exception):
+    """An error in how the command was called (exit code 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    # argparse prints usage plus "prog: error: ..."; the contract is one line "scvo: error: ...".
+    def error(self, message: str):  # noqa: D401
+        print(f"scvo: error: {message} (see '{self.prog} --help')", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
+
+def _load(name: str):
+    return importlib.import_module(f"scvo.cli.{name}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from scvo import __version__
+
+    parser = _Parser(prog="scvo", description="SC-DepthV3 visual odometry: train, run, evaluate.")
+    parser.add_argument("--version", action="version", version=f"scvo {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in SUBCOMMANDS:
+        try:
+            module = _load(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == f"scvo.cli.{name}":
+                continue  # subcommand not built yet
+            raise
+        p = sub.add_parser(module.NAME, help=module.HELP, description=module.__doc__)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "_run", None) is None:
+        parser.print_help()
+        return EXIT_USAGE
+    debug = os.environ.get("SCVO_DEBUG", "") not in ("", "0")
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print("scvo: interrupted", file=sys.stderr)
+        return 130
+    except (CliError, ValueError, OSError) as exc:
+        if debug:
+            raise
+        msg = str(exc) or exc.__class__.__name__
+        msg = " ".join(msg.split())  # one line
+        print(f"scvo: error: {msg}", file=sys.stderr)
+        return EXIT_USAGE
