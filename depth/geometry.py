@@ -105,13 +105,18 @@ def reproject(
     depth_tgt: torch.Tensor, T_ref_tgt: torch.Tensor, K: torch.Tensor, K_ref: torch.Tensor | None = None
 ) -> Reprojection:
     """Back-project the target with its depth, move it by T_ref_tgt, project into the reference."""
-    points_ref = transform_points(T_ref_tgt, backproject(depth_tgt, K))
-    pix, z = project(points_ref, K if K_ref is None else K_ref)
-    h, w = depth_tgt.shape[-2:]
+    return reproject_points(backproject(depth_tgt, K), T_ref_tgt, K if K_ref is None else K_ref)
+
+
+def reproject_points(points_tgt: torch.Tensor, T_ref_tgt: torch.Tensor, K_ref: torch.Tensor) -> Reprojection:
+    """``reproject`` for already back-projected target points (B, 3, H, W), so callers that need the
+    points for other terms too (normals, several references) back-project once."""
+    pix, z = project(transform_points(T_ref_tgt, points_tgt), K_ref)
+    h, w = points_tgt.shape[-2:]
     tol = 1e-3  # float32 rounding puts an exact border pixel at W-1+1e-6
     u, v = pix[:, 0:1], pix[:, 1:2]
     inside = (u >= -tol) & (u <= w - 1 + tol) & (v >= -tol) & (v <= h - 1 + tol) & (z > 1e-3)
-    return Reprojection(pixels_to_grid(pix), pix, z, inside.to(depth_tgt.dtype))
+    return Reprojection(pixels_to_grid(pix), pix, z, inside.to(points_tgt.dtype))
 
 
 def inverse_warp(

@@ -166,3 +166,13 @@ def test_bad_shapes_are_value_errors():
         g.backproject(torch.ones(1, 1, 4, 4), torch.eye(4))
     with pytest.raises(ValueError, match="pose vector"):
         g.pose_vec_to_mat(torch.zeros(2, 7))
+
+
+def test_reproject_points_equals_reproject():
+    depth = torch.rand(2, 1, H, W) * 3 + 1
+    T = g.pose_vec_to_mat(torch.tensor([[0.1, -0.05, 0.02, 0.01, 0.03, -0.02], [0.0, 0.2, -0.1, 0.0, -0.02, 0.01]]))
+    a = g.reproject(depth, T, K_ASYM)
+    b = g.reproject_points(g.backproject(depth, K_ASYM), T, K_ASYM)
+    for name in ("grid", "pix", "depth_in_ref", "valid"):
+        torch.testing.assert_close(getattr(b, name), getattr(a, name), rtol=0, atol=0)
+    assert 0 < a.valid.mean() < 1  # some points leave the view, so the mask is exercised
