@@ -145,8 +145,8 @@ def _is_number(s: str) -> bool:
         return False
 
 
-def _check_increasing(path: Path, linenos: list[int], t: np.ndarray) -> None:
-    bad = np.flatnonzero(np.diff(t) <= 0)
+def _check_increasing(path: Path, linenos: list[int], t: np.ndarray, allow_duplicates: bool = False) -> None:
+    bad = np.flatnonzero(np.diff(t) < 0 if allow_duplicates else np.diff(t) <= 0)
     if len(bad):
         j = bad[0] + 1
         raise SequenceError(
@@ -154,16 +154,23 @@ def _check_increasing(path: Path, linenos: list[int], t: np.ndarray) -> None:
         )
 
 
-def read_tum_trajectory(path: str | os.PathLike) -> Trajectory:
-    """Read a TUM trajectory file (``timestamp tx ty tz qx qy qz qw``)."""
+def read_tum_trajectory(path: str | os.PathLike, *, allow_duplicate_stamps: bool = False) -> Trajectory:
+    """Read a TUM trajectory file (``timestamp tx ty tz qx qy qz qw``).
+
+    ``allow_duplicate_stamps`` accepts repeated (non-decreasing) stamps, as evo does: real TUM
+    ground truth has them (fr2_desk: two poses at 1311868229.5760); evaluation keeps both poses.
+    """
     path = Path(path)
     linenos, rows = _numeric_lines(path, (8,))
-    _check_increasing(path, linenos, rows[:, 0])
+    _check_increasing(path, linenos, rows[:, 0], allow_duplicate_stamps)
     return Trajectory(rows[:, 0], poses_from_tum_rows(rows[:, 1:]))
 
 
 def read_kitti_trajectory(
-    path: str | os.PathLike, times: str | os.PathLike | np.ndarray | None = None
+    path: str | os.PathLike,
+    times: str | os.PathLike | np.ndarray | None = None,
+    *,
+    allow_duplicate_stamps: bool = False,
 ) -> Trajectory:
     """Read a KITTI poses file (12 numbers a line); timestamps from ``times`` or the frame index.
 
@@ -182,19 +189,21 @@ def read_kitti_trajectory(
         t = tr[:, 0]
     if len(t) != len(rows):
         raise SequenceError(f"{path}: {len(rows)} poses but {len(t)} timestamps in {times}")
-    _check_increasing(path, linenos, t)
+    _check_increasing(path, linenos, t, allow_duplicate_stamps)
     T = np.tile(np.eye(4), (len(rows), 1, 1))
     T[:, :3, :4] = rows.reshape(-1, 3, 4)
     return Trajectory(t, T)
 
 
-def read_trajectory(path: str | os.PathLike, times: str | os.PathLike | None = None) -> Trajectory:
+def read_trajectory(
+    path: str | os.PathLike, times: str | os.PathLike | None = None, *, allow_duplicate_stamps: bool = False
+) -> Trajectory:
     """Read a TUM (8 columns) or KITTI (12 columns, or 13 with a leading timestamp) trajectory."""
     path = Path(path)
     _, rows = _numeric_lines(path, (8, 12, 13))
     if rows.shape[1] == 8:
-        return read_tum_trajectory(path)
-    return read_kitti_trajectory(path, times)
+        return read_tum_trajectory(path, allow_duplicate_stamps=allow_duplicate_stamps)
+    return read_kitti_trajectory(path, times, allow_duplicate_stamps=allow_duplicate_stamps)
 
 
 def format_tum_line(timestamp: float, T_world_cam: np.ndarray) -> str:
