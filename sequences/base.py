@@ -30,7 +30,7 @@ from sequences.camera import Sensor
 from sequences.errors import SequenceError
 from sequences.frame import Frame
 from sequences.intrinsics import as_distortion, as_K, fov_K, warn_guess
-from sequences.trajectory import Trajectory
+from sequences.trajectory import Trajectory, read_trajectory
 from sequences.transform import FrameTransform
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm", ".jp2")
@@ -142,7 +142,7 @@ def read_depth(path: str, depth_scale: float, invalid: tuple[float, ...] = ()) -
     bad = ~np.isfinite(depth) | (depth <= 0)
     for v in invalid:
         bad |= raw == v
-    depth *= np.float32(1.0 / depth_scale)
+    depth /= np.float32(depth_scale)  # division: 4000 / 5000 is exactly float32(0.8)
     depth[bad] = 0.0
     return depth
 
@@ -153,6 +153,17 @@ def read_mask(path: str) -> np.ndarray:
         reason = "file not found" if not os.path.exists(path) else "cannot decode mask image"
         raise UnreadableFrameError(f"{path}: {reason}")
     return m > 127
+
+
+def read_ground_truth(path, times=None) -> Trajectory:
+    """A TUM or KITTI ground-truth file. Real TUM files repeat a stamp now and then (fr2_desk):
+    the first pose of each repeated stamp is kept, so interpolation has increasing times."""
+    traj = read_trajectory(path, times, allow_duplicate_stamps=True)
+    dup = np.flatnonzero(np.diff(traj.timestamps) == 0) + 1
+    if len(dup):
+        keep = np.setdiff1d(np.arange(len(traj)), dup)
+        traj = traj[keep]
+    return traj
 
 
 def file_problem(path: str) -> str | None:

@@ -52,7 +52,8 @@ def resolve_sensor(
 ) -> Sensor:
     """``folder_K``: intrinsics found in the folder, in order of preference, e.g. [("cam.txt", K)].
     ``depth_scale_hints``: scales stated by the folder (e.g. a depth.txt comment saying millimetres)."""
-    unregistered_rule = dataset is not None and dataset.depth_K is not None and has_depth
+    # the folder's cam.txt is the depth camera's for such a dataset, with or without reading depth
+    unregistered_rule = dataset is not None and dataset.depth_K is not None
     folder_K = [(label, K) for label, K in folder_K if K is not None]
 
     # --- RGB intrinsics and distortion

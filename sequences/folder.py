@@ -12,13 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
-from sequences.base import IMAGE_EXTENSIONS, FileImages, SequenceIndex, SequenceOptions
+from sequences.base import IMAGE_EXTENSIONS, FileImages, SequenceIndex, SequenceOptions, read_ground_truth
 from sequences.camera import resolve_sensor
 from sequences.descriptor import SequenceDescriptor
 from sequences.errors import SequenceError
 from sequences.intrinsics import read_K_file, warn_guess
 from sequences.kitti import list_images
-from sequences.trajectory import _numeric_lines, read_trajectory
+from sequences.trajectory import _numeric_lines
 
 DEFAULT_FPS = 30.0
 
@@ -62,7 +62,7 @@ def open_folder(root: Path, desc: SequenceDescriptor, opts: SequenceOptions) -> 
     gt_file = Path(opts.groundtruth) if opts.groundtruth else (root / desc.groundtruth if desc.groundtruth else root / "groundtruth.txt")
     gt = None
     if gt_file.exists():
-        gt = read_trajectory(gt_file, timestamps)
+        gt = read_ground_truth(gt_file, timestamps)
     elif opts.groundtruth or desc.groundtruth:
         raise SequenceError(f"{gt_file}: ground-truth file not found")
     return SequenceIndex(

@@ -309,5 +309,6 @@ def dataset_camera_for_path(path: str | os.PathLike) -> DatasetCamera | None:
     return None
 
 
-def warn_guess(message: str) -> None:
-    warnings.warn(message, GuessWarning, stacklevel=3)
+def warn_guess(message: str, stacklevel: int = 4) -> None:
+    """Announce a guess; the default stacklevel points at the caller of ``open_sequence``."""
+    warnings.warn(message, GuessWarning, stacklevel=stacklevel)

@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sequences.base import IMAGE_EXTENSIONS, FileImages, SequenceIndex, SequenceOptions
+from sequences.base import IMAGE_EXTENSIONS, FileImages, SequenceIndex, SequenceOptions, read_ground_truth
 from sequences.camera import resolve_sensor
 from sequences.descriptor import SequenceDescriptor
 from sequences.errors import SequenceError
 from sequences.intrinsics import kitti_camera_from_P, read_K_file, read_kitti_calib, warn_guess
-from sequences.trajectory import Trajectory, _numeric_lines, read_trajectory
+from sequences.trajectory import Trajectory, _numeric_lines
 
 KITTI_FPS = 10.0  # nominal rate, used only when times.txt is missing
 
@@ -99,7 +99,7 @@ def open_kitti(root: Path, desc: SequenceDescriptor, opts: SequenceOptions) -> S
         candidates = [root / "poses.txt", root.parent / "poses" / f"{root.name}.txt", root.parent.parent / "poses" / f"{root.name}.txt"]
     for c in candidates:
         if c.exists():
-            cam0 = read_trajectory(c, timestamps)
+            cam0 = read_ground_truth(c, timestamps)
             if np.allclose(T_cam_cam0, np.eye(4)):
                 gt = cam0
             else:  # move camera-0 poses to the camera whose images we read

@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sequences.base import FileImages, SequenceIndex, SequenceOptions
+from sequences.base import FileImages, SequenceIndex, SequenceOptions, read_ground_truth
 from sequences.camera import resolve_sensor
 from sequences.descriptor import SequenceDescriptor
 from sequences.errors import SequenceError
 from sequences.intrinsics import dataset_camera_for_path, read_K_file
-from sequences.trajectory import associate_timestamps, read_trajectory
+from sequences.trajectory import associate_timestamps
 
 TUM_DEPTH_SCALE = 5000.0
 
@@ -192,4 +192,4 @@ def _ground_truth(root: Path, desc: SequenceDescriptor, opts: SequenceOptions):
         if not gt_file.exists():
             raise SequenceError(f"{gt_file}: file not found (named by {desc.path})")
     times = root / (desc.times or "times.txt")
-    return read_trajectory(gt_file, times if times.exists() else None), str(gt_file)
+    return read_ground_truth(gt_file, times if times.exists() else None), str(gt_file)

@@ -21,7 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sequences.base import SequenceIndex, SequenceOptions, UnreadableFrameError
+from sequences.base import SequenceIndex, SequenceOptions, UnreadableFrameError, read_ground_truth
 from sequences.camera import resolve_sensor
 from sequences.descriptor import SequenceDescriptor
 from sequences.errors import SequenceError
@@ -171,7 +171,7 @@ def open_video(path: Path, desc: SequenceDescriptor, opts: SequenceOptions) -> S
             raise SequenceError(f"{gt_path}: ground-truth file not found")
         from sequences.trajectory import read_trajectory
 
-        gt, gt_file = read_trajectory(gt_path, np.arange(len(frames)) / fps), str(gt_path)
+        gt, gt_file = read_ground_truth(gt_path, np.arange(len(frames)) / fps), str(gt_path)
     return SequenceIndex(
         format="video", path=path, name=desc.name or path.stem, timestamps=np.arange(len(frames)) / float(fps),
         images=frames, sensor=sensor, ground_truth=gt, gt_file=gt_file,
