@@ -1,0 +1,193 @@
+"""Frame alignment: speed per frame pair and accuracy of frame-to-frame chaining on real data.
+
+Prints, for the direct aligner and Open3D's RGB-D odometry:
+- ms per frame pair at 320x256 and 640x480 (real 7-Scenes frames, registered sensor depth);
+- the numpy residual kernel against a torch port of it (same maths) at those point counts;
+- ATE (SE(3) Umeyama, 0.02 s association) of chaining frame to frame over the first N frames at
+  320x256, each frame aligned to the previous one from an identity or constant-velocity guess.
+
+    .venv/bin/python benches/bench_align.py [--frames 200] [--data ../shared/data/7scenes_redkitchen_0-499]
+
+Timings on a shared 2-core machine are noisy: the script reports the median of several runs and
+the load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from sequences import open_sequence  # noqa: E402
+from sequences.evaluation import evaluate_trajectory  # noqa: E402
+from sequences.trajectory import Trajectory  # noqa: E402
+from vo.align import AlignConfig, Open3DOdometryConfig, align_prepared, open3d_align, prepare_frame, prepare_reference  # noqa: E402
+from vo.align.direct import evaluate_residuals  # noqa: E402
+from vo.align.result import invert_se3  # noqa: E402
+
+DEFAULT_DATA = REPO.parent / "shared" / "data" / "7scenes_redkitchen_0-499"
+
+
+def _median_ms(fn, repeat: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(times))
+
+
+def bench_speed(data: Path, size, repeat: int) -> None:
+    seq = open_sequence(data, size=size)
+    cfg, ocfg = AlignConfig(), Open3DOdometryConfig()
+    pairs = [(i, i + 5) for i in (0, 100, 200, 300)]
+    t_ref, t_frame, t_align, t_o3d, its = [], [], [], [], []
+    for i, j in pairs:
+        fi, fj = seq[i], seq[j]
+        ref = prepare_reference(fi.image, fi.depth, fi.K, cfg)
+        fr = prepare_frame(fj.image, fj.depth, fi.K, cfg)
+        t_ref.append(_median_ms(lambda: prepare_reference(fi.image, fi.depth, fi.K, cfg), repeat))
+        t_frame.append(_median_ms(lambda: prepare_frame(fj.image, fj.depth, fi.K, cfg), repeat))
+        t_align.append(_median_ms(lambda: align_prepared(ref, fr, np.eye(4), cfg), repeat))
+        its.append(align_prepared(ref, fr, np.eye(4), cfg).iterations)
+        t_o3d.append(
+            _median_ms(lambda: open3d_align(fi.image, fi.depth, fj.image, fj.depth, fi.K, np.eye(4), ocfg), repeat)
+        )
+    w, h = size
+    n_pts = [len(level.points) for level in ref.levels]
+    print(f"\n== speed at {w}x{h} (median of {repeat} runs, 4 real pairs 5 frames apart) ==")
+    print(f"direct: prepare_reference {np.median(t_ref):6.1f} ms (once per keyframe; points per level {n_pts})")
+    print(f"direct: prepare_frame     {np.median(t_frame):6.1f} ms")
+    print(f"direct: align_prepared    {np.median(t_align):6.1f} ms ({np.median(its):.0f} LM iterations)")
+    print(f"direct: per frame pair    {np.median(t_frame) + np.median(t_align):6.1f} ms (frame + align)")
+    print(f"open3d: rgbd_odometry     {np.median(t_o3d):6.1f} ms (incl. information matrix)")
+    bench_kernel(ref, fr, cfg, repeat)
+
+
+def bench_kernel(ref, fr, cfg, repeat: int) -> None:
+    """One residual + Jacobian evaluation of the finest level: numpy (used) vs a torch port."""
+    import torch
+
+    level, stack = ref.levels[0], fr.stacks[0]
+    T = np.eye(4)
+    t_np = _median_ms(lambda: evaluate_residuals(level, stack, T, (1.0, 0.0), cfg), 5 * repeat)
+    tl = {
+        "X": torch.from_numpy(level.points),
+        "I": torch.from_numpy(level.intensity),
+        "J": torch.from_numpy(level.J_photo),
+        "stack": torch.from_numpy(stack).permute(2, 0, 1)[None].contiguous(),
+        "K": level.K,
+    }
+    Tt = torch.eye(4)
+    t_th = _median_ms(lambda: _torch_residuals(tl, Tt), 5 * repeat)
+    print(
+        f"kernel ({len(level.points)} points, residuals+Jacobians): numpy {t_np:.3f} ms, "
+        f"torch {t_th:.3f} ms ({torch.get_num_threads()} threads)"
+    )
+
+
+def _torch_residuals(tl, T):
+    """The same maths as vo.align.direct.evaluate_residuals, in torch (bench only)."""
+    import torch
+    import torch.nn.functional as F
+
+    X, K = tl["X"], tl["K"]
+    R, t = T[:3, :3], T[:3, 3]
+    Y = X @ R.T + t
+    z = Y[:, 2].clamp(min=1e-3)
+    u = K[0, 0] * Y[:, 0] / z + K[0, 2]
+    v = K[1, 1] * Y[:, 1] / z + K[1, 2]
+    h, w = tl["stack"].shape[-2:]
+    grid = torch.stack([2 * u / (w - 1) - 1, 2 * v / (h - 1) - 1], -1)[None, None]
+    vals = F.grid_sample(tl["stack"], grid, align_corners=True)[0, :, 0].T  # (N, 4)
+    r_photo = vals[:, 0] - tl["I"]
+    J_photo = torch.cat([tl["J"], -tl["I"][:, None], -torch.ones_like(z)[:, None]], 1)
+    dc, s = vals[:, 1], vals[:, 1] + z
+    r_geo = (dc - z) / s
+    inv = 2 / (s * s)
+    dq = torch.stack([vals[:, 2] * K[0, 0] / z, vals[:, 3] * K[1, 1] / z,
+                      -(vals[:, 2] * K[0, 0] * Y[:, 0] + vals[:, 3] * K[1, 1] * Y[:, 1]) / (z * z)], 1)
+    dr = dq * (z * inv)[:, None]
+    dr[:, 2] -= dc * inv
+    c = dr @ R
+    J_geo = torch.cat([c, torch.cross(X, c, dim=1)], 1)
+    return r_photo, J_photo, r_geo, J_geo
+
+
+def chain(seq, n_frames: int, method: str, init: str):
+    """Frame-to-frame chaining; a failed alignment keeps the initial guess (identity / velocity)."""
+    from tqdm import tqdm
+
+    cfg, ocfg = AlignConfig(), Open3DOdometryConfig()
+    frames = [seq[0]]
+    T_world = [np.eye(4)]
+    T_prev_cur_last = np.eye(4)
+    fails, times = 0, []
+    ref = prepare_reference(frames[0].image, frames[0].depth, frames[0].K, cfg) if method == "direct" else None
+    for i in tqdm(range(1, n_frames), desc=f"{method}/{init}", leave=False):
+        prev, cur = frames[-1], seq[i]
+        guess = T_prev_cur_last if init == "constant_velocity" else np.eye(4)
+        t = time.perf_counter()
+        if method == "direct":
+            r = align_prepared(ref, prepare_frame(cur.image, cur.depth, cur.K, cfg), guess, cfg)
+        else:
+            r = open3d_align(prev.image, prev.depth, cur.image, cur.depth, cur.K, guess, ocfg)
+        times.append(time.perf_counter() - t)
+        fails += not r.success
+        T_prev_cur_last = r.T_kf_cur
+        T_world.append(T_world[-1] @ r.T_kf_cur)
+        if method == "direct":
+            ref = prepare_reference(cur.image, cur.depth, cur.K, cfg)  # excluded from the timing
+        frames = [cur]
+    return np.stack(T_world), fails, 1e3 * float(np.median(times))
+
+
+def bench_chain(data: Path, n_frames: int) -> None:
+    seq = open_sequence(data, size=(320, 256))
+    n = min(n_frames, len(seq))
+    gt = Trajectory(seq.timestamps[:n], seq.gt_poses[:n])
+    print(f"\n== frame-to-frame chaining, first {n} frames of {data.name}, 320x256, registered sensor depth ==")
+    print("ATE: SE(3) Umeyama alignment, association window 0.02 s; RPE over 10 frames")
+    for method in ("direct", "open3d"):
+        for init in ("identity", "constant_velocity"):
+            T_world, fails, ms = chain(seq, n, method, init)
+            m = evaluate_trajectory(Trajectory(seq.timestamps[:n], T_world), gt, align="se3", max_diff=0.02, rpe_delta=10)
+            print(
+                f"{method:6s} init {init:17s}: ATE rmse {100 * m.ate.rmse:5.2f} cm (mean {100 * m.ate.mean:5.2f}, "
+                f"median {100 * m.ate.median:5.2f}, max {100 * m.ate.max:5.2f}) | RPE10 {100 * m.rpe_trans.rmse:5.2f} cm "
+                f"{m.rpe_rot_deg.rmse:5.2f} deg | {m.matched} poses | {fails} failed | {ms:5.1f} ms/pair"
+            )
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    p.add_argument("--frames", type=int, default=200)
+    p.add_argument("--repeat", type=int, default=7)
+    p.add_argument("--skip-speed", action="store_true")
+    p.add_argument("--skip-chain", action="store_true")
+    args = p.parse_args(argv)
+    if not args.data.is_dir():
+        print(f"bench_align: data folder not found: {args.data}", file=sys.stderr)
+        return 2
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    if not args.skip_speed:
+        bench_speed(args.data, (320, 256), args.repeat)
+        bench_speed(args.data, (640, 480), args.repeat)
+    if not args.skip_chain:
+        bench_chain(args.data, args.frames)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

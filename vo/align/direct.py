@@ -1,0 +1,632 @@
+"""Dense direct RGB-D alignment of a frame against a keyframe (photometric + geometric, robust, LM).
+
+Model. A keyframe point X (back-projected from the keyframe depth at a selected pixel p) is moved
+into the current frame, Y = T_cur_kf · X, and projected, q = pi(Y). Two residuals per point:
+- photometric  r_I = I_cur(q) - (a · I_kf(p) + b), with an optional affine brightness (a, b) as in DSO;
+- geometric    r_D = (D_cur(q) - Y_z) / (D_cur(q) + Y_z), the same normalisation as SC-Depth's
+  D_diff, so it is unit-free (works with metric sensor depth and with network depth units).
+Each is scaled by a robust scale (1.4826 · MAD, floored) and weighted by Huber or Tukey weights;
+points whose residuals are outliers get weight ~0, and pixels in an ``exclude_mask`` none.
+
+Solver. Coarse-to-fine Levenberg-Marquardt on T_cur_kf <- T_cur_kf · exp(delta), delta = (v, w),
+jointly with (a, b). The photometric Jacobian is taken at the keyframe, inverse-compositional style:
+at the solution I_cur(pi(T · Y)) ~ a · I_kf(pi(Y)), so dr_I/ddelta ~ a · grad I_kf(p) · dpi(X) ·
+[I | -[X]x] is a constant of the keyframe, computed once in ``prepare_reference`` (no current-image
+gradients, no per-iteration Jacobian assembly for the dominant term; Klose et al. 2013 found IC as
+accurate as forward-compositional and cheaper). The geometric residual has no IC form (its template
+moves with the warp), so its Jacobian is forward-compositional from the current depth's gradient.
+Both Jacobians are w.r.t. the same delta, so they are summed in one 8x8 normal equation.
+
+Speed. Semi-dense selection (DSO/LSD style): in each block of the image the pixel with the largest
+intensity gradient and a usable depth, a few thousand points per level. One iteration is a handful
+of vectorised numpy operations over those points plus one bilinear gather of a 4-channel current
+image (intensity, depth, depth gradients); benches/bench_align.py measures it (numpy beat torch at
+these sizes: per-call overhead dominates with a few thousand points).
+
+Output. ``AlignResult`` with T_kf_cur and the Gauss-Newton information (affine terms marginalised by
+Schur complement) converted to GTSAM's convention (see result.py). Failures (too few pixels, high
+residuals, divergence, NaN) return the initial guess with success=False, never a NaN pose.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from vo.align.pyramid import (
+    bilinear_gather,
+    clean_depth,
+    depth_gradients,
+    depth_pyramid,
+    image_gradients,
+    image_pyramid,
+    intrinsics_pyramid,
+    to_gray,
+)
+from vo.align.result import (
+    AlignResult,
+    failed_result,
+    information_left_to_gtsam,
+    invert_se3,
+    pose_error,
+    se3_retract,
+)
+
+
+@dataclass
+class AlignConfig:
+    # pyramid and selection
+    levels: int = 4  # 320x256 -> 40x32 at the coarsest level
+    iterations: tuple[int, ...] = (4, 4, 6, 10)  # LM iterations per level, finest level first
+    num_points: int = 2500  # selected keyframe points per level (block-wise gradient maxima)
+    grad_threshold: float = 0.01  # |grad I| per pixel (I in [0, 1]) below which a point is geometric-only
+    min_depth: float = 0.1  # depth units (metres for sensor depth)
+    max_depth: float = 10.0
+    depth_edge_ratio: float = 1.1  # neighbouring depths differing more than this are a depth edge
+    # residuals
+    use_photometric: bool = True
+    use_geometric: bool = True  # only when the current frame has depth
+    photometric_weight: float = 1.0  # multiplies the robustly normalised photometric term
+    geometric_weight: float = 1.0
+    affine_brightness: bool = True  # estimate I_cur ~ a * I_kf + b (DSO-style exposure change)
+    brightness_prior: float = 1e-2  # per-point weight pulling (a, b) to (1, 0): keeps them defined on flat images
+    robust_loss: Literal["huber", "tukey"] = "huber"
+    huber_k: float = 1.345  # in robust-scale units (95 % efficiency)
+    tukey_c: float = 4.685
+    min_sigma_photometric: float = 2e-3  # floors of the robust scales (noise-free synthetic data)
+    min_sigma_geometric: float = 5e-4
+    inlier_sigma: float = 3.0  # a point is an inlier when every residual is within this many scales
+    # solver
+    lm_lambda_init: float = 1e-4
+    lm_lambda_max: float = 1e3
+    step_tol_translation: float = 1e-4  # depth units; a level stops when a step is smaller
+    step_tol_rotation: float = 1e-4  # rad
+    information_scale: float = 1.0  # multiplies the Gauss-Newton information (pixels are correlated)
+    # tracking-loss detection
+    min_valid_points: int = 150  # valid residual points at the finest level
+    min_valid_ratio: float = 0.15  # of the selected points
+    min_inlier_ratio: float = 0.4
+    max_photometric_median: float = 0.08  # median |r_I| over valid points (intensity in [0, 1])
+    max_geometric_median: float = 0.04  # median |r_D| (~8 % depth disagreement)
+    max_translation_change: float = 0.5  # from the initial guess, depth units
+    max_rotation_change_deg: float = 30.0
+    brightness_gain_range: tuple[float, float] = (0.5, 2.0)
+
+    def __post_init__(self):
+        if self.levels < 1:
+            raise ValueError(f"AlignConfig.levels must be >= 1, got {self.levels}")
+        if len(self.iterations) < self.levels:
+            raise ValueError(
+                f"AlignConfig.iterations needs one count per level ({self.levels}), got {list(self.iterations)}"
+            )
+        if self.robust_loss not in ("huber", "tukey"):
+            raise ValueError(f"AlignConfig.robust_loss must be 'huber' or 'tukey', got {self.robust_loss!r}")
+        if not (self.use_photometric or self.use_geometric):
+            raise ValueError("AlignConfig: at least one of use_photometric / use_geometric must be true")
+
+
+# --- keyframe side ---------------------------------------------------------------------------------
+
+
+@dataclass
+class ReferenceLevel:
+    K: np.ndarray  # (3, 3) at this level
+    shape: tuple[int, int]  # (H, W)
+    uv: np.ndarray  # (N, 2) int32 pixel of each point at this level
+    points: np.ndarray  # (N, 3) float32 keyframe-frame points
+    intensity: np.ndarray  # (N,) float32
+    J_photo: np.ndarray  # (N, 8) float32: d r_I / d (v, w, a, b) at the keyframe for a = 1
+    photo_ok: np.ndarray  # (N,) bool: gradient above threshold (photometric residual used)
+
+
+@dataclass
+class AlignmentReference:
+    """Everything about a keyframe the aligner needs, computed once per keyframe."""
+
+    K: np.ndarray
+    shape: tuple[int, int]  # (H, W) at full resolution
+    levels: list[ReferenceLevel]
+    gray: np.ndarray = field(repr=False)  # (H, W) float32 full resolution
+    depth: np.ndarray = field(repr=False)  # (H, W) float32, 0 invalid
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (N, 3) arrays (np.cross has a large fixed overhead)."""
+    out = np.empty_like(b)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def _check_K(K, where: str) -> np.ndarray:
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"{where}: K must be a finite (3, 3) intrinsics matrix with fx, fy > 0, got {K.tolist()}")
+    return K
+
+
+def _pool_mask(mask: np.ndarray, levels: int) -> list[np.ndarray]:
+    """Any-pooling pyramid of a bool mask (a coarse pixel is masked when any of its 2x2 children is)."""
+    out = [mask]
+    for _ in range(levels - 1):
+        m = out[-1]
+        m = m[: m.shape[0] - m.shape[0] % 2, : m.shape[1] - m.shape[1] % 2]
+        h, w = m.shape
+        out.append(m.reshape(h // 2, 2, w // 2, 2).any(axis=(1, 3)))
+    return out
+
+
+def _check_mask(mask, shape, where: str) -> np.ndarray | None:
+    if mask is None:
+        return None
+    m = np.asarray(mask).astype(bool)
+    if m.shape != tuple(shape):
+        raise ValueError(f"{where}: mask shape {m.shape} does not match the image {tuple(shape)}")
+    return m
+
+
+def _select_points(score: np.ndarray, num_points: int) -> np.ndarray:
+    """Flat indices of block-wise maxima of ``score`` (negative = unusable), about ``num_points``."""
+    h, w = score.shape
+    b = max(1, int(round(np.sqrt(h * w / max(num_points, 1)))))
+    hb, wb = h // b, w // b
+    blocks = score[: hb * b, : wb * b].reshape(hb, b, wb, b).transpose(0, 2, 1, 3).reshape(hb * wb, b * b)
+    arg = blocks.argmax(axis=1)
+    best = blocks[np.arange(len(arg)), arg]
+    rows = np.arange(hb * wb) // wb * b + arg // b
+    cols = np.arange(hb * wb) % wb * b + arg % b
+    keep = best >= 0
+    idx = rows[keep] * w + cols[keep]
+    if len(idx) > 1.3 * num_points:  # b == 1 at coarse levels: keep the strongest gradients
+        top = np.argpartition(-score.reshape(-1)[idx], num_points)[:num_points]
+        idx = np.sort(idx[top])
+    return idx
+
+
+def prepare_reference(
+    image: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: AlignConfig | None = None, exclude_mask=None
+) -> AlignmentReference:
+    """Precompute a keyframe: pyramids, gradients, selected points, their 3-D points and Jacobians.
+
+    ``image`` RGB (H, W, 3) or gray, uint8 or float [0, 1]; ``depth`` (H, W) in depth units, 0 = invalid;
+    ``exclude_mask`` (H, W) bool marks keyframe pixels never to use (e.g. its dynamic-object mask).
+    """
+    cfg = cfg or AlignConfig()
+    K = _check_K(K, "prepare_reference")
+    gray = to_gray(image, "prepare_reference: image")
+    if depth is None:
+        raise ValueError("prepare_reference: the keyframe needs a depth map (sensor or network)")
+    d = clean_depth(depth, cfg.max_depth, "prepare_reference: depth")
+    if d.shape != gray.shape:
+        raise ValueError(f"prepare_reference: depth shape {d.shape} does not match the image {gray.shape}")
+    d = np.where(d >= cfg.min_depth, d, np.float32(0))
+    ex = _check_mask(exclude_mask, gray.shape, "prepare_reference: exclude_mask")
+
+    grays = image_pyramid(gray, cfg.levels)
+    depths = depth_pyramid(d, cfg.levels, cfg.depth_edge_ratio)
+    Ks = intrinsics_pyramid(K, cfg.levels)
+    exs = _pool_mask(ex, cfg.levels) if ex is not None else [None] * cfg.levels
+    levels = []
+    for img, dep, Kl, exl in zip(grays, depths, Ks, exs):
+        h, w = img.shape
+        gx, gy = image_gradients(img)
+        _, _, usable = depth_gradients(dep, cfg.depth_edge_ratio)
+        usable[[0, -1], :] = False  # one-sided gradients at the border
+        usable[:, [0, -1]] = False
+        if exl is not None:
+            usable &= ~exl
+        mag = np.sqrt(gx * gx + gy * gy)
+        idx = _select_points(np.where(usable, mag, -1.0), cfg.num_points)
+        vv, uu = np.divmod(idx, w)
+        z = dep.reshape(-1)[idx].astype(np.float32)
+        fx, fy, cx, cy = Kl[0, 0], Kl[1, 1], Kl[0, 2], Kl[1, 2]
+        X = np.stack([(uu - cx) / fx * z, (vv - cy) / fy * z, z], axis=1).astype(np.float32)
+        gxs, gys = gx.reshape(-1)[idx], gy.reshape(-1)[idx]
+        # d I(pi(X)) / dX = grad I · dpi/dX; then [c, X x c] is the derivative w.r.t. (v, w).
+        iz = 1.0 / z
+        c = np.stack(
+            [gxs * fx * iz, gys * fy * iz, -(gxs * fx * X[:, 0] + gys * fy * X[:, 1]) * iz * iz], axis=1
+        ).astype(np.float32)
+        I_kf = img.reshape(-1)[idx].astype(np.float32)
+        J = np.concatenate([c, _cross(X, c), -I_kf[:, None], -np.ones((len(idx), 1), np.float32)], axis=1)
+        levels.append(
+            ReferenceLevel(
+                K=Kl,
+                shape=(h, w),
+                uv=np.stack([uu, vv], axis=1).astype(np.int32),
+                points=X,
+                intensity=I_kf,
+                J_photo=J.astype(np.float32),
+                photo_ok=mag.reshape(-1)[idx] >= cfg.grad_threshold,
+            )
+        )
+    return AlignmentReference(K=K, shape=gray.shape, levels=levels, gray=gray, depth=d)
+
+
+# --- current-frame side ----------------------------------------------------------------------------
+
+
+@dataclass
+class AlignmentFrame:
+    """A current frame prepared for alignment: per level an (H, W, C) stack of intensity and, with
+    depth, depth and its gradients (depth 0 where it is invalid or on a depth edge)."""
+
+    K: np.ndarray
+    shape: tuple[int, int]
+    stacks: list[np.ndarray] = field(repr=False)
+    has_depth: bool = False
+
+
+def prepare_frame(image: np.ndarray, depth: np.ndarray | None, K: np.ndarray, cfg: AlignConfig | None = None) -> AlignmentFrame:
+    """Precompute a current frame (once per frame, even when it is aligned to several keyframes)."""
+    cfg = cfg or AlignConfig()
+    K = _check_K(K, "prepare_frame")
+    gray = to_gray(image, "prepare_frame: image")
+    grays = image_pyramid(gray, cfg.levels)
+    stacks = []
+    if depth is not None and cfg.use_geometric:
+        d = clean_depth(depth, cfg.max_depth, "prepare_frame: depth")
+        if d.shape != gray.shape:
+            raise ValueError(f"prepare_frame: depth shape {d.shape} does not match the image {gray.shape}")
+        d = np.where(d >= cfg.min_depth, d, np.float32(0))
+        for img, dep in zip(grays, depth_pyramid(d, cfg.levels, cfg.depth_edge_ratio)):
+            gx, gy, usable = depth_gradients(dep, cfg.depth_edge_ratio)
+            stacks.append(np.ascontiguousarray(np.stack([img, np.where(usable, dep, 0), gx, gy], axis=-1)))
+        return AlignmentFrame(K=K, shape=gray.shape, stacks=stacks, has_depth=True)
+    stacks = [np.ascontiguousarray(img[..., None]) for img in grays]
+    return AlignmentFrame(K=K, shape=gray.shape, stacks=stacks, has_depth=False)
+
+
+# --- residuals -------------------------------------------------------------------------------------
+
+
+@dataclass
+class Residuals:
+    """Residuals and Jacobians of one level at one estimate, over all the level's N points.
+
+    Masks say which points have each residual; elsewhere residuals are 0 and rows are finite, so
+    weighted sums need no index selection (cheaper than gathering subsets at these sizes).
+    """
+
+    valid: np.ndarray  # (N,) bool: projects inside the current frame, in front, not excluded
+    m_photo: np.ndarray  # (N,) bool
+    r_photo: np.ndarray  # (N,) float32
+    J_photo: np.ndarray | None  # (N, 8): (v, w, a, b)
+    m_geo: np.ndarray
+    r_geo: np.ndarray
+    J_geo: np.ndarray | None
+
+
+_POSE_COLS = np.array([1, 1, 1, 1, 1, 1, 0, 0], np.float32)
+
+
+def evaluate_residuals(
+    level: ReferenceLevel,
+    stack: np.ndarray,
+    T_cur_kf: np.ndarray,
+    brightness: tuple[float, float],
+    cfg: AlignConfig,
+    exclude: np.ndarray | None = None,
+    with_jacobians: bool = True,
+) -> Residuals:
+    """Photometric and geometric residuals of a reference level against a current-frame stack.
+
+    Public for tests and diagnostics (the information-matrix test differentiates it numerically).
+    """
+    R = T_cur_kf[:3, :3].astype(np.float32)
+    t = T_cur_kf[:3, 3].astype(np.float32)
+    X = level.points
+    Y = X @ R.T + t
+    z = Y[:, 2]
+    front = z > 0.5 * cfg.min_depth
+    zs = np.where(front, z, np.float32(1))  # safe divisor; points behind are masked out
+    iz = 1.0 / zs
+    K = level.K
+    fx, fy = np.float32(K[0, 0]), np.float32(K[1, 1])
+    u = fx * Y[:, 0] * iz + np.float32(K[0, 2])
+    v = fy * Y[:, 1] * iz + np.float32(K[1, 2])
+    corners, wts, inside = bilinear_gather(stack, u, v)
+    valid = inside & front
+    if exclude is not None:
+        ui = np.clip(np.rint(u), 0, exclude.shape[1] - 1).astype(np.int32)
+        vi = np.clip(np.rint(v), 0, exclude.shape[0] - 1).astype(np.int32)
+        valid &= ~exclude[vi, ui]
+    vals = np.einsum("nkc,nk->nc", corners, wts)
+    a, b = brightness
+    zero = np.float32(0)
+    n = len(X)
+
+    if cfg.use_photometric:
+        m_photo = valid & level.photo_ok
+        r_photo = np.where(m_photo, vals[:, 0] - (np.float32(a) * level.intensity + np.float32(b)), zero)
+        # inverse-compositional pose columns scale with the gain a; brightness columns do not
+        J_photo = level.J_photo * (_POSE_COLS * np.float32(a - 1) + 1) if with_jacobians else None
+    else:
+        m_photo, r_photo, J_photo = np.zeros(n, bool), np.zeros(n, np.float32), None
+
+    if cfg.use_geometric and stack.shape[2] > 1:
+        m_geo = valid & (corners[:, :, 1].min(axis=1) > 0)  # all four neighbours need a usable depth
+        dc = vals[:, 1]
+        ssum = dc + zs
+        r_geo = np.where(m_geo, (dc - zs) / ssum, zero)
+        if with_jacobians:
+            gu, gv = vals[:, 2], vals[:, 3]
+            # d r / d Y = (2 z · dD_cur(q)/dY - 2 D_cur(q) · e_z) / (D_cur + z)^2
+            inv = 2.0 / (ssum * ssum)
+            k = zs * inv
+            dr_dY = np.empty((n, 3), np.float32)
+            dr_dY[:, 0] = gu * fx * iz * k
+            dr_dY[:, 1] = gv * fy * iz * k
+            dr_dY[:, 2] = -(gu * fx * Y[:, 0] + gv * fy * Y[:, 1]) * iz * iz * k - dc * inv
+            c = dr_dY @ R  # chain through Y = R (X + v + w x X) + t
+            J_geo = np.zeros((n, 8), np.float32)
+            J_geo[:, :3] = c
+            J_geo[:, 3:6] = _cross(X, c)
+        else:
+            J_geo = None
+    else:
+        m_geo, r_geo, J_geo = np.zeros(n, bool), np.zeros(n, np.float32), None
+
+    return Residuals(valid, m_photo, r_photo, J_photo, m_geo, r_geo, J_geo)
+
+
+def _robust_scale(r: np.ndarray, floor: float) -> float:
+    if len(r) == 0:
+        return floor
+    return max(1.4826 * float(np.median(np.abs(r))), floor)
+
+
+def _weights(x: np.ndarray, cfg: AlignConfig) -> np.ndarray:
+    """IRLS weights psi(x)/x of the robust loss for normalised residuals x."""
+    ax = np.abs(x)
+    if cfg.robust_loss == "huber":
+        return np.where(ax <= cfg.huber_k, 1.0, cfg.huber_k / np.maximum(ax, 1e-12)).astype(np.float32)
+    t = np.clip(1.0 - (ax / cfg.tukey_c) ** 2, 0.0, None)
+    return (t * t).astype(np.float32)
+
+
+def _rho(x: np.ndarray, cfg: AlignConfig) -> np.ndarray:
+    ax = np.abs(x)
+    if cfg.robust_loss == "huber":
+        k = cfg.huber_k
+        return np.where(ax <= k, 0.5 * ax * ax, k * (ax - 0.5 * k))
+    c = cfg.tukey_c
+    return (c * c / 6.0) * (1.0 - np.clip(1.0 - (ax / c) ** 2, 0.0, None) ** 3)
+
+
+@dataclass
+class _Scales:
+    photo: float
+    geo: float
+
+
+def _scales(res: Residuals, cfg: AlignConfig) -> _Scales:
+    return _Scales(
+        _robust_scale(res.r_photo[res.m_photo], cfg.min_sigma_photometric),
+        _robust_scale(res.r_geo[res.m_geo], cfg.min_sigma_geometric),
+    )
+
+
+def _count(res: Residuals) -> int:
+    return int(res.m_photo.sum() + res.m_geo.sum())
+
+
+def _cost(res: Residuals, sc: _Scales, brightness, cfg: AlignConfig, n_points: int) -> float:
+    """The robust cost the normal equations minimise, divided by the level's point count."""
+    cost = 0.0
+    n_photo = int(res.m_photo.sum())
+    if n_photo:
+        cost += cfg.photometric_weight * float(np.sum(_rho(res.r_photo / sc.photo, cfg)))
+        if cfg.affine_brightness:
+            a, b = brightness
+            lam = cfg.brightness_prior * n_photo / sc.photo**2
+            cost += 0.5 * lam * ((a - 1.0) ** 2 + b * b)
+    if res.m_geo.any():
+        cost += cfg.geometric_weight * float(np.sum(_rho(res.r_geo / sc.geo, cfg)))
+    return cost / max(n_points, 1)
+
+
+def _normal_equations(res: Residuals, sc: _Scales, brightness, cfg: AlignConfig):
+    """Robustly weighted Gauss-Newton system H (8x8), g (8,), in units of the normalised residuals."""
+    H = np.zeros((8, 8))
+    g = np.zeros(8)
+    n_photo = int(res.m_photo.sum())
+    if n_photo:
+        w = _weights(res.r_photo / sc.photo, cfg) * res.m_photo * np.float32(cfg.photometric_weight / sc.photo**2)
+        Jw = res.J_photo * w[:, None]
+        H += Jw.T @ res.J_photo
+        g += Jw.T @ res.r_photo
+        if cfg.affine_brightness:
+            a, b = brightness
+            lam = cfg.brightness_prior * n_photo / sc.photo**2
+            H[6, 6] += lam
+            H[7, 7] += lam
+            g[6] += lam * (a - 1.0)
+            g[7] += lam * b
+    if res.m_geo.any():
+        w = _weights(res.r_geo / sc.geo, cfg) * res.m_geo * np.float32(cfg.geometric_weight / sc.geo**2)
+        Jw = res.J_geo * w[:, None]
+        H += Jw.T @ res.J_geo
+        g += Jw.T @ res.r_geo
+    if not cfg.affine_brightness or n_photo == 0:
+        H[6:, :] = 0
+        H[:, 6:] = 0
+        g[6:] = 0
+        H[6, 6] = H[7, 7] = 1.0  # keeps the system regular; (a, b) stay fixed
+    return H, g
+
+
+def _inliers(res: Residuals, sc: _Scales, cfg: AlignConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(inlier, outlier) bool arrays over the level's points; points without residuals are neither."""
+    has = res.m_photo | res.m_geo
+    bad = (res.m_photo & (np.abs(res.r_photo) > cfg.inlier_sigma * sc.photo)) | (
+        res.m_geo & (np.abs(res.r_geo) > cfg.inlier_sigma * sc.geo)
+    )
+    return has & ~bad, has & bad
+
+
+# --- the solver ------------------------------------------------------------------------------------
+
+
+def align(
+    reference: AlignmentReference,
+    image_cur: np.ndarray,
+    depth_cur: np.ndarray | None,
+    K: np.ndarray,
+    T_kf_cur_init: np.ndarray,
+    cfg: AlignConfig | None = None,
+    exclude_mask: np.ndarray | None = None,
+    brightness_init: tuple[float, float] | None = None,
+) -> AlignResult:
+    """Align a current frame (RGB or gray image, optional depth) to a prepared keyframe.
+
+    ``exclude_mask`` (H, W) bool is in the *current* frame's pixels (e.g. its dynamic mask): keyframe
+    points projecting there are ignored. Keyframe-side exclusions go to ``prepare_reference``.
+    """
+    cfg = cfg or AlignConfig()
+    frame = prepare_frame(image_cur, depth_cur, K, cfg)
+    return align_prepared(reference, frame, T_kf_cur_init, cfg, exclude_mask, brightness_init)
+
+
+def align_prepared(
+    reference: AlignmentReference,
+    frame: AlignmentFrame,
+    T_kf_cur_init: np.ndarray,
+    cfg: AlignConfig | None = None,
+    exclude_mask: np.ndarray | None = None,
+    brightness_init: tuple[float, float] | None = None,
+) -> AlignResult:
+    """``align`` for a frame already passed through ``prepare_frame``."""
+    cfg = cfg or AlignConfig()
+    t0 = time.perf_counter()
+    T_init = np.asarray(T_kf_cur_init, dtype=np.float64)
+    if T_init.shape != (4, 4):
+        raise ValueError(f"align: T_kf_cur_init must be (4, 4), got {T_init.shape}")
+    if frame.shape != reference.shape:
+        raise ValueError(f"align: current frame {frame.shape} and keyframe {reference.shape} differ in size")
+    if len(frame.stacks) < cfg.levels or len(reference.levels) < cfg.levels:
+        raise ValueError("align: reference/frame were prepared with fewer pyramid levels than cfg.levels")
+
+    def fail(reason, **kw):
+        return failed_result(T_init, reason, "direct", time_ms=1e3 * (time.perf_counter() - t0), **kw)
+
+    if not np.all(np.isfinite(T_init)):
+        return fail("not_finite")
+    ex = _check_mask(exclude_mask, frame.shape, "align: exclude_mask")
+    exs = _pool_mask(ex, cfg.levels) if ex is not None else [None] * cfg.levels
+
+    T = invert_se3(T_init)  # T_cur_kf: the warp direction of the residuals
+    ab = np.array(brightness_init if (brightness_init and cfg.affine_brightness) else (1.0, 0.0), dtype=np.float64)
+    total_iters = 0
+    converged = False
+    res = sc = None
+    for lvl in range(cfg.levels - 1, -1, -1):
+        ref_l, stack = reference.levels[lvl], frame.stacks[lvl]
+        ex_l = exs[lvl]
+        res = evaluate_residuals(ref_l, stack, T, tuple(ab), cfg, ex_l)
+        if _count(res) < 30:  # too little overlap at this level; the finest level decides about failure
+            if lvl == 0:
+                break
+            continue
+        sc = _scales(res, cfg)
+        cost = _cost(res, sc, ab, cfg, len(ref_l.points))
+        lam = cfg.lm_lambda_init
+        converged = False
+        for _ in range(cfg.iterations[lvl]):
+            total_iters += 1
+            H, g = _normal_equations(res, sc, ab, cfg)
+            Hd = H + lam * np.diag(np.diag(H)) + 1e-12 * np.eye(8)
+            try:
+                step = -np.linalg.solve(Hd, g)
+            except np.linalg.LinAlgError:
+                break
+            if not np.all(np.isfinite(step)):
+                break
+            T_new = T @ se3_retract(step[:3], step[3:6])
+            ab_new = ab + step[6:] if cfg.affine_brightness else ab
+            res_new = evaluate_residuals(ref_l, stack, T_new, tuple(ab_new), cfg, ex_l)
+            cost_new = _cost(res_new, sc, ab_new, cfg, len(ref_l.points)) if _count(res_new) >= 30 else np.inf
+            if cost_new <= cost:
+                T, ab, res = T_new, ab_new, res_new
+                sc = _scales(res, cfg)
+                cost = _cost(res, sc, ab, cfg, len(ref_l.points))
+                lam = max(lam * 0.25, 1e-9)
+                if (
+                    np.linalg.norm(step[:3]) < cfg.step_tol_translation
+                    and np.linalg.norm(step[3:6]) < cfg.step_tol_rotation
+                ):
+                    converged = True
+                    break
+            else:
+                lam *= 8.0
+                if lam > cfg.lm_lambda_max:
+                    converged = True  # no step improves the cost: a minimum at this damping
+                    break
+    elapsed = lambda: 1e3 * (time.perf_counter() - t0)  # noqa: E731
+
+    level0 = reference.levels[0]
+    n_points = len(level0.points)
+    if res is None or sc is None or _count(res) == 0:
+        return fail("too_few_pixels", iterations=total_iters, num_points=n_points)
+    # Statistics at the final estimate, finest level.
+    valid_ratio = float(res.valid.mean()) if n_points else 0.0
+    inl, outl = _inliers(res, sc, cfg)
+    n_used = int(inl.sum() + outl.sum())
+    inlier_ratio = float(inl.sum()) / max(n_used, 1)
+    r_photo_in = res.r_photo[res.m_photo & inl]
+    r_geo_in = res.r_geo[res.m_geo & inl]
+    photo_rms = float(np.sqrt(np.mean(r_photo_in**2))) if len(r_photo_in) else float("nan")
+    geo_rms = float(np.sqrt(np.mean(r_geo_in**2))) if len(r_geo_in) else float("nan")
+    T_kf_cur = invert_se3(T)
+    stats = dict(
+        inlier_ratio=inlier_ratio,
+        valid_ratio=valid_ratio,
+        photometric_rms=photo_rms,
+        geometric_rms=geo_rms,
+        iterations=total_iters,
+        num_points=n_used,
+        brightness=(float(ab[0]), float(ab[1])),
+    )
+    if not (np.all(np.isfinite(T_kf_cur)) and np.all(np.isfinite(ab))):
+        return fail("not_finite", **stats)
+    if n_used < cfg.min_valid_points or valid_ratio < cfg.min_valid_ratio:
+        return fail("too_few_pixels", **stats)
+    dt, dr = pose_error(T_kf_cur, T_init)
+    lo, hi = cfg.brightness_gain_range
+    if dt > cfg.max_translation_change or dr > cfg.max_rotation_change_deg or not (lo <= ab[0] <= hi):
+        return fail("diverged", **stats)
+    if (res.m_photo.any() and float(np.median(np.abs(res.r_photo[res.m_photo]))) > cfg.max_photometric_median) or (
+        res.m_geo.any() and float(np.median(np.abs(res.r_geo[res.m_geo]))) > cfg.max_geometric_median
+    ):
+        return fail("high_residual", **stats)
+    if inlier_ratio < cfg.min_inlier_ratio:
+        return fail("low_inliers", **stats)
+
+    H, _ = _normal_equations(res, sc, ab, cfg)
+    # Marginalise the brightness parameters: Schur complement onto the pose block.
+    Hpp, Hpa, Haa = H[:6, :6], H[:6, 6:], H[6:, 6:]
+    info_left = Hpp - Hpa @ np.linalg.solve(Haa, Hpa.T) if cfg.affine_brightness else Hpp
+    information = cfg.information_scale * information_left_to_gtsam(info_left, T_kf_cur, order="vw")
+    if not np.all(np.isfinite(information)):
+        return fail("not_finite", **stats)
+
+    h, w = reference.shape
+    inlier_mask = np.zeros((h, w), bool)
+    outlier_mask = np.zeros((h, w), bool)
+    inlier_mask[level0.uv[inl, 1], level0.uv[inl, 0]] = True
+    outlier_mask[level0.uv[outl, 1], level0.uv[outl, 0]] = True
+    return AlignResult(
+        T_kf_cur=T_kf_cur,
+        information=information,
+        success=True,
+        reason="ok" if converged else "max_iterations",
+        method="direct",
+        time_ms=elapsed(),
+        inlier_mask=inlier_mask,
+        outlier_mask=outlier_mask,
+        **stats,
+    )
