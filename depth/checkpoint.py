@@ -1,0 +1,235 @@
+"""One checkpoint file holding DepthNet, PoseNet and everything needed to rebuild and trust them.
+
+Layout (a ``torch.save`` dict of tensors and plain Python types only, so it loads with
+``torch.load(weights_only=True)`` and no pickled code ever runs)::
+
+    format:           "scvo-checkpoint"
+    format_version:   int (FORMAT_VERSION; a newer file is refused with a clear error)
+    scvo_version:     str, the package version that wrote it
+    model_config:     dict of depth.config.ModelConfig (resolution, depth range, encoder depth, ...)
+    training_config:  dict or None (the trainer's config, as written by the trainer)
+    metadata:         dict: created (ISO time), torch_version, plus what the caller adds
+                      (training data, iteration, ...)
+    depth_net:        DepthNet state dict
+    pose_net:         PoseNet state dict
+    extra:            dict or None: resume state written by the trainer (optimizer state dict, RNG
+                      states as tensors, iteration, ...)
+
+Files are written atomically (temporary file in the same folder, fsync, os.replace), so a crash
+mid-write never leaves a half checkpoint under the final name.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import pickle
+import zipfile
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from depth.config import ModelConfig, config_from_dict, config_to_dict
+from depth.depth_net import DepthNet
+from depth.errors import CheckpointError
+from depth.pose_net import PoseNet
+
+FORMAT_NAME = "scvo-checkpoint"
+FORMAT_VERSION = 1
+_PLAIN = (str, int, float, bool, type(None))
+
+
+def _scvo_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("scvo")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "0.0.0+unknown"
+
+
+def _check_plain(value: Any, where: str) -> None:
+    """Only what ``torch.load(weights_only=True)`` accepts without allow-listing anything. Types are
+    checked exactly: subclasses (numpy.float64, torch's TorchVersion str) pickle as their own class."""
+    if isinstance(value, torch.Tensor) or type(value) in _PLAIN:
+        return
+    if type(value) in (dict, OrderedDict):
+        for k, v in value.items():
+            if type(k) not in (str, int):
+                raise TypeError(f"{where}: key {k!r} of type {type(k).__name__} (use str or int keys)")
+            _check_plain(v, f"{where}.{k}")
+        return
+    if type(value) in (list, tuple):
+        for i, v in enumerate(value):
+            _check_plain(v, f"{where}[{i}]")
+        return
+    raise TypeError(
+        f"{where}: {type(value).__name__} cannot go into a checkpoint (only tensors, dict, list, tuple, "
+        "str, int, float, bool, None; convert numpy arrays with torch.as_tensor, paths with str)"
+    )
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    depth_net: DepthNet,
+    pose_net: PoseNet,
+    *,
+    model_config: ModelConfig | None = None,
+    training_config: dict | None = None,
+    metadata: dict | None = None,
+    extra: dict | None = None,
+) -> Path:
+    """Write both networks and their configs to ``path`` atomically; returns the path.
+
+    ``model_config`` defaults to ``depth_net.cfg`` (the two nets must agree on it). ``training_config``
+    may be a dataclass (converted with ``config_to_dict``) or a dict. Raises TypeError naming the
+    offending entry if anything is not a tensor or plain Python value.
+    """
+    path = Path(path)
+    model_config = depth_net.cfg if model_config is None else model_config
+    if config_to_dict(pose_net.cfg) != config_to_dict(model_config):
+        raise ValueError("pose_net.cfg differs from model_config; build both networks from one ModelConfig")
+    if training_config is not None and not isinstance(training_config, dict):
+        training_config = config_to_dict(training_config)
+    meta = {"created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "torch_version": str(torch.__version__)}
+    meta.update(metadata or {})
+    payload = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "scvo_version": _scvo_version(),
+        "model_config": config_to_dict(model_config),
+        "training_config": training_config,
+        "metadata": meta,
+        "depth_net": {k: v.detach().cpu() for k, v in depth_net.state_dict().items()},
+        "pose_net": {k: v.detach().cpu() for k, v in pose_net.state_dict().items()},
+        "extra": extra,
+    }
+    for key in ("model_config", "training_config", "metadata", "extra"):
+        _check_plain(payload[key], key)
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint. Networks are in eval mode (``build=False``: None, state dicts kept)."""
+
+    path: Path
+    model_config: ModelConfig
+    depth_net: DepthNet | None
+    pose_net: PoseNet | None
+    training_config: dict | None = None
+    metadata: dict = field(default_factory=dict)
+    extra: dict | None = None
+    format_version: int = FORMAT_VERSION
+    scvo_version: str = ""
+    depth_state_dict: dict | None = None  # only with build=False
+    pose_state_dict: dict | None = None  # only with build=False
+
+
+def _key_report(name: str, own: dict, loaded: dict) -> list[str]:
+    missing = sorted(set(own) - set(loaded))
+    unexpected = sorted(set(loaded) - set(own))
+    mismatched = [
+        f"{k} (file {tuple(loaded[k].shape)}, model {tuple(own[k].shape)})"
+        for k in sorted(set(own) & set(loaded))
+        if isinstance(loaded[k], torch.Tensor) and loaded[k].shape != own[k].shape
+    ]
+    out = []
+    if missing:
+        out.append(f"{name} missing keys: {', '.join(missing)}")
+    if unexpected:
+        out.append(f"{name} unexpected keys: {', '.join(unexpected)}")
+    if mismatched:
+        out.append(f"{name} shape mismatch: {', '.join(mismatched)}")
+    return out
+
+
+def _read(path: Path, map_location) -> dict:
+    if not path.exists():
+        raise CheckpointError(f"{path}: checkpoint file not found")
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a folder, expected a checkpoint file")
+    try:
+        data = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        if "weights_only" in str(exc) or "Weights only" in str(exc):
+            raise CheckpointError(
+                f"{path}: holds objects other than tensors and plain values; refusing to unpickle it "
+                "(not a scvo checkpoint, or written by something else)"
+            ) from None
+        raise CheckpointError(f"{path}: truncated or not a scvo checkpoint ({exc})") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as exc:
+        raise CheckpointError(f"{path}: truncated or not a scvo checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
+        raise CheckpointError(f"{path}: not a scvo checkpoint (no '{FORMAT_NAME}' header)")
+    return data
+
+
+def load_checkpoint(path: str | os.PathLike, map_location="cpu", *, build: bool = True) -> Checkpoint:
+    """Read a checkpoint written by ``save_checkpoint`` (weights_only: no pickled code runs).
+
+    ``build=True`` rebuilds DepthNet and PoseNet from the stored ModelConfig, loads the weights
+    strictly and puts both in eval mode. Every failure is a ``CheckpointError`` (a ValueError) naming
+    the file: missing, truncated/corrupt, newer format, config it cannot parse, keys or shapes that
+    do not fit (listed).
+    """
+    path = Path(path)
+    data = _read(path, map_location)
+    version = data.get("format_version")
+    if not isinstance(version, int) or version < 1:
+        raise CheckpointError(f"{path}: bad format_version {version!r}")
+    if version > FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint format version {version} (written by scvo {data.get('scvo_version', '?')}) "
+            f"is newer than this scvo {_scvo_version()} can read (up to {FORMAT_VERSION}); upgrade scvo"
+        )
+    missing = [k for k in ("model_config", "depth_net", "pose_net") if k not in data]
+    if missing:
+        raise CheckpointError(f"{path}: incomplete checkpoint, missing entries: {', '.join(missing)}")
+    try:
+        model_config = config_from_dict(ModelConfig, data["model_config"], where=f"{path}: model_config")
+    except ValueError as exc:
+        raise CheckpointError(str(exc)) from None
+
+    ckpt = Checkpoint(
+        path=path,
+        model_config=model_config,
+        depth_net=None,
+        pose_net=None,
+        training_config=data.get("training_config"),
+        metadata=data.get("metadata") or {},
+        extra=data.get("extra"),
+        format_version=version,
+        scvo_version=str(data.get("scvo_version", "")),
+    )
+    if not build:
+        ckpt.depth_state_dict, ckpt.pose_state_dict = data["depth_net"], data["pose_net"]
+        return ckpt
+
+    depth_net, pose_net = DepthNet(model_config), PoseNet(model_config)
+    problems = _key_report("depth_net", depth_net.state_dict(), data["depth_net"])
+    problems += _key_report("pose_net", pose_net.state_dict(), data["pose_net"])
+    if problems:
+        raise CheckpointError(f"{path}: weights do not fit the networks of its model_config; " + "; ".join(problems))
+    depth_net.load_state_dict(data["depth_net"], strict=True)
+    pose_net.load_state_dict(data["pose_net"], strict=True)
+    ckpt.depth_net, ckpt.pose_net = depth_net.eval(), pose_net.eval()
+    if isinstance(map_location, (str, torch.device)):
+        ckpt.depth_net.to(map_location)
+        ckpt.pose_net.to(map_location)
+    return ckpt

@@ -1,0 +1,38 @@
+"""Export a checkpoint's networks for deployment and check them against PyTorch.
+
+ONNX (default, opset 17): OUT.onnx is DepthNet (input 'image' (B, 3, H, W) float32 RGB in [0, 1] at
+the checkpoint's resolution, output 'depth' (B, 1, H, W)); OUT.pose.onnx is PoseNet (inputs
+'img_tgt', 'img_ref', output 'pose' (B, 6) = (t, axis-angle) of T_ref_tgt). The batch axis is
+dynamic. --format torchscript writes OUT.pt / OUT.pose.pt instead. After writing, the files are run
+(onnxruntime / torch.jit) on a random batch and compared with PyTorch; a mismatch is an error.
+Needs the optional extras for ONNX: pip install 'scvo[export]'.
+
+Example: scvo export runs/tum/ckpt.pt deploy/scvo.onnx
+"""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "export"
+HELP = "export DepthNet/PoseNet to ONNX (or TorchScript), verified against PyTorch"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("checkpoint", metavar="CKPT", help="checkpoint written by 'scvo train'")
+    parser.add_argument("out", metavar="OUT.onnx", help="DepthNet file; PoseNet goes next to it as OUT.pose.onnx")
+    parser.add_argument("--format", choices=("onnx", "torchscript"), default="onnx", help="default onnx")
+    parser.add_argument("--no-verify", action="store_true", help="skip the parity check against PyTorch")
+
+
+def run(args: argparse.Namespace) -> int:
+    from depth.export import export_models
+
+    result = export_models(args.checkpoint, args.out, format=args.format, verify=not args.no_verify)
+    print(f"depth: {result.depth_path}")
+    if result.pose_path is not None:
+        print(f"pose:  {result.pose_path}")
+    if result.max_abs_diff:
+        diffs = ", ".join(f"{k} {v:.2g}" for k, v in result.max_abs_diff.items())
+        print(f"verified against PyTorch (max |diff|: {diffs})")
+    return 0
