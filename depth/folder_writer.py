@@ -2,7 +2,8 @@
 
 Layout of ``out_dir``::
 
-    depth_info.yaml        png_scale (depth = png / png_scale), units, size, K, model config, source
+    depth_info.yaml        png_scale (depth = png / png_scale), units, size asked for ('input',
+                           'model' or [W, H]), map_size [W, H], K of the maps, model config, source
     depth/<frame_id>.png   16-bit depth x png_scale, 0 = invalid
     preview/<frame_id>.jpg colourised inverse depth (per-frame normalised)
 
@@ -47,12 +48,23 @@ def _read_info(info_path: Path) -> dict:
 
 
 def _write_info(info_path: Path, meta: dict) -> None:
+    import json
+
     import yaml
 
-    meta = {k: v for k, v in meta.items() if v is not None}
+    # through JSON: tuples, numpy scalars and paths from callers' dicts become plain YAML
+    meta = json.loads(json.dumps({k: v for k, v in meta.items() if v is not None}, default=_plain))
     tmp = info_path.with_name(f".{INFO_NAME}.tmp")
     tmp.write_text(yaml.safe_dump(meta, sort_keys=False))
     os.replace(tmp, info_path)
+
+
+def _plain(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return str(x)
 
 
 def _check_resume(info_path: Path, info: dict) -> None:
@@ -122,7 +134,9 @@ def write_depth_folder(
     info_path = out_dir / INFO_NAME
     if info_path.exists() and not overwrite:
         _check_resume(info_path, meta)
-        meta.setdefault("K", _read_info(info_path).get("K"))
+        old = _read_info(info_path)
+        meta.setdefault("K", old.get("K"))
+        meta.setdefault("map_size", old.get("map_size"))
     _write_info(info_path, meta)  # now, so an interrupted run is still checked on resume
 
     def done(fid: str) -> bool:
@@ -150,6 +164,7 @@ def write_depth_folder(
                     write_image_atomic(preview_dir / f"{fid}.jpg", colorize_depth(pred.depth[row]), [cv2.IMWRITE_JPEG_QUALITY, 90])
                     if first_K is None and pred.K is not None:
                         first_K = pred.K[row]
+                    meta.setdefault("map_size", [int(pred.depth.shape[2]), int(pred.depth.shape[1])])
             bar.update(len(idx))
     finally:
         bar.close()
