@@ -245,6 +245,7 @@ class RerunLogger:
             if geometry.has_vertex_normals():
                 kw["vertex_normals"] = np.asarray(geometry.vertex_normals, dtype=np.float32)
             rec.log(path, rr.Mesh3D(vertex_positions=v, triangle_indices=np.asarray(geometry.triangles, dtype=np.uint32), **kw))
+            what = f"{len(v)} vertices, {len(geometry.triangles)} triangles"
         else:
             if hasattr(geometry, "points"):
                 p = np.asarray(geometry.points, dtype=np.float32)
@@ -252,8 +253,9 @@ class RerunLogger:
             else:
                 p, colors = np.asarray(geometry, dtype=np.float32).reshape(-1, 3), None
             rec.log(path, rr.Points3D(p, colors=colors, radii=0.005))
+            what = f"{len(p)} points"
         if final:
-            self.log_event(f"final map: {len(np.asarray(getattr(geometry, 'vertices', getattr(geometry, 'points', geometry))))} vertices/points")
+            self.log_event(f"final map: {what}")
 
     # --- lifetime -------------------------------------------------------------------------------
 
