@@ -139,7 +139,7 @@ def read_depth(path: str, depth_scale: float, invalid: tuple[float, ...] = ()) -
     if raw.ndim != 2:
         raise UnreadableFrameError(f"{path}: expected a single-channel depth image, got shape {raw.shape}")
     depth = raw.astype(np.float32)
-    bad = ~np.isfinite(depth) | (depth <= 0)
+    bad = (raw == 0) if np.issubdtype(raw.dtype, np.unsignedinteger) else ~np.isfinite(depth) | (depth <= 0)
     for v in invalid:
         bad |= raw == v
     depth /= np.float32(depth_scale)  # division: 4000 / 5000 is exactly float32(0.8)
@@ -373,6 +373,34 @@ class Sequence:
                     raise
                 self._note_skipped(exc)
                 warnings.warn(f"skipping unreadable frame: {exc}", stacklevel=2)
+
+    def prefetch(self, threads: int = 2, ahead: int = 4) -> Iterator[Frame]:
+        """Iterate like ``for f in seq`` while ``threads`` background threads decode up to ``ahead``
+        frames in advance (OpenCV decoding releases the GIL), so reading overlaps the consumer's
+        work. Same frames, same order, same handling of unreadable frames."""
+        from collections import deque
+        from concurrent.futures import ThreadPoolExecutor
+
+        if threads < 1 or ahead < 1:
+            raise ValueError(f"prefetch: threads and ahead must be >= 1, got {threads}, {ahead}")
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="scvo-read") as pool:
+            pending = deque()
+            next_k = 0
+            while next_k < len(self) or pending:
+                while next_k < len(self) and len(pending) < ahead:
+                    pending.append(pool.submit(self._load, next_k))
+                    next_k += 1
+                try:
+                    frame = pending.popleft().result()
+                except UnreadableFrameError as exc:
+                    if not self._core.opts.skip_unreadable:
+                        for fut in pending:
+                            fut.cancel()
+                        raise
+                    self._note_skipped(exc)
+                    warnings.warn(f"skipping unreadable frame: {exc}", stacklevel=2)
+                    continue
+                yield frame
 
     def _note_skipped(self, exc: Exception) -> None:
         path, _, reason = str(exc).partition(": ")

@@ -169,8 +169,6 @@ def open_video(path: Path, desc: SequenceDescriptor, opts: SequenceOptions) -> S
     if gt_path is not None:
         if not gt_path.exists():
             raise SequenceError(f"{gt_path}: ground-truth file not found")
-        from sequences.trajectory import read_trajectory
-
         gt, gt_file = read_ground_truth(gt_path, np.arange(len(frames)) / fps), str(gt_path)
     return SequenceIndex(
         format="video", path=path, name=desc.name or path.stem, timestamps=np.arange(len(frames)) / float(fps),

@@ -66,9 +66,8 @@ def test_options_open_a_real_sequence(shared_data):
 
 
 def test_bad_intrinsics_reach_the_cli_as_one_line(tmp_path, capsys):
-    # a subcommand's run() calls sequence_options: the OptionError (a ValueError) becomes one line
-    from scvo.cli import main  # noqa: F401  (the dispatch contract: ValueError -> exit 2)
-
+    # a subcommand's run() calls sequence_options: scvo.cli.main turns this ValueError into
+    # "scvo: error: ..." and exit 2
     args = argparse.Namespace(intrinsics=str(tmp_path / "nope.txt"))
     with pytest.raises(ValueError, match="--intrinsics: expected 'fx,fy,cx,cy' or a file"):
         sequence_options(args)

@@ -103,3 +103,16 @@ def test_read_helpers(tmp_path):
     cv2.imwrite(str(tmp_path / "rgbdepth.png"), np.zeros((2, 2, 3), np.uint8))
     with pytest.raises(UnreadableFrameError, match="single-channel"):
         read_depth(str(tmp_path / "rgbdepth.png"), 1000.0)
+
+
+def test_prefetch_yields_the_same_frames_in_order(tmp_path):
+    root = _folder(tmp_path, n=7)
+    seq = open_sequence(root)
+    plain = [f.image[0, 0, 0] for f in seq]
+    assert [f.image[0, 0, 0] for f in seq.prefetch(threads=2, ahead=3)] == plain
+    (root / "rgb" / "0.400000.png").write_bytes(b"broken")
+    with pytest.raises(UnreadableFrameError, match="0.400000.png"):
+        list(seq.prefetch())
+    seq = open_sequence(root, skip_unreadable=True)
+    with pytest.warns(UserWarning, match="skipping unreadable"):
+        assert [f.index for f in seq.prefetch()] == [0, 1, 2, 3, 5, 6]

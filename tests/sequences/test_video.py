@@ -99,3 +99,14 @@ def test_bad_video_files(tmp_path):
         open_sequence(bad)
     with pytest.raises(SequenceError, match=r"missing.mp4: no such file"):
         open_sequence(tmp_path / "missing.mp4")
+
+
+def test_video_groundtruth_option(tmp_path):
+    path = tmp_path / "clip.avi"
+    _write_avi(path, 6, fps=10.0)
+    gt = tmp_path / "gt.txt"
+    gt.write_text("".join(f"{t:.2f} {t:.2f} 0 0 0 0 0 1\n" for t in np.arange(0, 0.55, 0.05)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        seq = open_sequence(path, groundtruth=str(gt))
+    np.testing.assert_allclose(seq.gt_poses[:, 0, 3], np.arange(6) / 10, atol=1e-9)
