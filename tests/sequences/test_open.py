@@ -131,3 +131,17 @@ def test_resize_float_and_intrinsics(shared_data):
     # the stretched variant changes the aspect instead of cropping
     stretched = open_sequence(root, end=1, size=(320, 256), crop="none")
     assert stretched.describe()["crop_box"] == [0, 0, 640, 480] and stretched.K[0, 0] != stretched.K[1, 1]
+
+
+def test_ground_truth_round_trips_through_a_tum_file(shared_data, tmp_path):
+    from sequences import Trajectory, TumTrajectoryWriter, write_tum_trajectory
+
+    seq = open_sequence(shared_data / "7scenes_redkitchen_0-499", load_depth=False, end=50)
+    traj = Trajectory(seq.timestamps, seq.gt_poses)
+    write_tum_trajectory(tmp_path / "gt.txt", traj, header=f"ground truth of {seq.name}")
+    back = read_tum_trajectory(tmp_path / "gt.txt")
+    np.testing.assert_allclose(back.T_world_cam, traj.T_world_cam, atol=1e-8)
+    with TumTrajectoryWriter(tmp_path / "stream.txt") as w:
+        for f in seq[:5]:
+            w.write(f.timestamp, f.T_world_cam)
+    assert len(read_tum_trajectory(tmp_path / "stream.txt")) == 5
