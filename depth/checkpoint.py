@@ -72,6 +72,18 @@ def _check_plain(value: Any, where: str) -> None:
     )
 
 
+def _unwrap(net: torch.nn.Module) -> torch.nn.Module:
+    """The plain module inside DDP / DataParallel / torch.compile wrappers (their state-dict keys
+    carry 'module.' / '_orig_mod.' prefixes that a plain network would not load)."""
+    while True:
+        if isinstance(net, (torch.nn.parallel.DistributedDataParallel, torch.nn.DataParallel)):
+            net = net.module
+        elif hasattr(net, "_orig_mod") and isinstance(net._orig_mod, torch.nn.Module):
+            net = net._orig_mod
+        else:
+            return net
+
+
 def save_checkpoint(
     path: str | os.PathLike,
     depth_net: DepthNet,
@@ -89,6 +101,9 @@ def save_checkpoint(
     offending entry if anything is not a tensor or plain Python value.
     """
     path = Path(path)
+    depth_net, pose_net = _unwrap(depth_net), _unwrap(pose_net)
+    if not isinstance(depth_net, DepthNet) or not isinstance(pose_net, PoseNet):
+        raise TypeError(f"expected a DepthNet and a PoseNet, got {type(depth_net).__name__} and {type(pose_net).__name__}")
     model_config = depth_net.cfg if model_config is None else model_config
     if config_to_dict(pose_net.cfg) != config_to_dict(model_config):
         raise ValueError("pose_net.cfg differs from model_config; build both networks from one ModelConfig")
@@ -189,6 +204,9 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu", *, build: bool 
     do not fit (listed).
     """
     path = Path(path)
+    if isinstance(map_location, (str, torch.device)) and torch.device(map_location).type == "cuda":
+        if not torch.cuda.is_available():
+            raise CheckpointError(f"{path}: map_location={str(map_location)!r} but CUDA is not available")
     data = _read(path, map_location)
     version = data.get("format_version")
     if not isinstance(version, int) or version < 1:

@@ -157,7 +157,10 @@ class DepthPredictor:
                 raise ValueError(f"{name} must be (H, W, 3) or (N, H, W, 3) RGB, got shape {arr.shape}")
             if arr.dtype != np.uint8 and not np.issubdtype(arr.dtype, np.floating):
                 raise ValueError(f"{name} must be uint8 or float in [0, 1], got dtype {arr.dtype}")
-            t = torch.from_numpy(np.ascontiguousarray(arr)).permute(0, 3, 1, 2)
+            arr = np.ascontiguousarray(arr)
+            if any(st < 0 for st in arr.strides):  # a reversed length-1 axis counts as contiguous
+                arr = arr.copy()
+            t = torch.from_numpy(arr).permute(0, 3, 1, 2)
         if t.shape[0] == 0 or t.shape[2] == 0 or t.shape[3] == 0:
             raise ValueError(f"{name} is empty: shape {tuple(t.shape)} (N, 3, H, W)")
         if t.dtype == torch.uint8:

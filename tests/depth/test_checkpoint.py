@@ -105,6 +105,22 @@ def test_mismatched_pose_net_config_is_refused(tmp_path, nets):
         save_checkpoint(tmp_path / "x.pt", nets[0], PoseNet(ModelConfig(width=96, height=64)))
 
 
+def test_wrapped_networks_are_saved_unwrapped(tmp_path, nets):
+    path = tmp_path / "wrapped.pt"
+    save_checkpoint(path, torch.nn.DataParallel(nets[0]), nets[1])
+    assert "encoder.conv1.weight" in torch.load(path, weights_only=True)["depth_net"]
+    load_checkpoint(path)
+    with pytest.raises(TypeError, match="expected a DepthNet and a PoseNet"):
+        save_checkpoint(path, nets[1], nets[0])
+
+
+def test_cuda_map_location_without_cuda(tmp_path, ckpt_path):
+    if torch.cuda.is_available():
+        pytest.skip("CUDA is available here")
+    with pytest.raises(CheckpointError, match="CUDA is not available"):
+        load_checkpoint(ckpt_path, map_location="cuda")
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(CheckpointError, match="checkpoint file not found"):
         load_checkpoint(tmp_path / "nope.pt")

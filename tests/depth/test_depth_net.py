@@ -144,3 +144,12 @@ def test_bad_config():
         DepthNet(ModelConfig(min_depth=10.0, max_depth=1.0))
     with pytest.raises(ValueError, match="num_scales"):
         DepthNet(ModelConfig(num_scales=0))
+
+
+def test_public_interface_of_the_package():
+    import depth
+
+    for name in ("DepthNet", "PoseNet", "save_checkpoint", "load_checkpoint", "Checkpoint", "CheckpointError",
+                 "DepthPredictor", "ModelConfig", "pose_vec_to_mat"):
+        assert name in depth.__all__ and getattr(depth, name) is not None
+    assert issubclass(depth.CheckpointError, ValueError)

@@ -127,6 +127,8 @@ def test_pose_is_T_ref_tgt_of_the_resized_frames(nets, predictor):
     assert Ts.shape == (2, 4, 4)
     np.testing.assert_allclose(Ts[0], T, atol=1e-9)
     np.testing.assert_allclose(Ts[:, 3], np.tile([0, 0, 0, 1.0], (2, 1)))
+    # a reversed view of one frame (negative strides) is accepted
+    np.testing.assert_allclose(predictor.predict_poses(frames[:1][::-1], frames[1:2]), Ts[:1], atol=1e-9)
 
 
 def test_descriptor_is_unit_norm_and_shared_with_predict(predictor):

@@ -1,0 +1,203 @@
+"""CPU latency and peak memory of DepthNet and PoseNet, eager vs the inference rewrites.
+
+    .venv/bin/python benches/bench_depth.py                 # 320x256, 416x128, 640x192; batch 1, 4
+    .venv/bin/python benches/bench_depth.py --sizes 320x256 --batches 1 --compile
+
+Variants: eager (plain eval model), channels_last, fused (conv+BN folded), fused_cl (both: the
+DepthPredictor default), bf16 (fused_cl under bfloat16 autocast: uses AMX / AVX512-BF16 where the
+CPU has them; not bit-exact, ~0.3 % mean depth difference), onnxruntime (the `scvo export` graph),
+compile (torch.compile of fused_cl; opt-in, ~40 s of compilation per shape), and predictor
+(DepthPredictor end to end on 640x480 uint8 frames: resize in, network, resize out; fp32).
+
+Each (network, variant) runs in a fresh subprocess with ``torch.set_num_threads(threads)`` (ORT:
+intra_op_num_threads); shapes run from the smallest to the largest input, so the process's max RSS
+after a shape (``resource.getrusage``) is that shape's peak. Latency: median over ``--runs`` timed
+calls after ``--warmup`` calls, reported per frame (batch latency / batch). Random init weights:
+speed does not depend on the values. On a shared machine the figures are noisy: rerun and compare
+ratios measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+VARIANTS = ("eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "compile", "predictor")
+DEFAULT_VARIANTS = ("eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "predictor")
+
+
+def _rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def _median_ms(fn, warmup: int, runs: int) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    times.sort()
+    return 1000.0 * times[len(times) // 2]
+
+
+def worker(net_name: str, variant: str, shapes: list, threads: int, warmup: int, runs: int) -> None:
+    """Print one JSON line per (W, H, batch)."""
+    import contextlib
+    import tempfile
+    import warnings
+
+    import numpy as np
+    import torch
+
+    sys.path.insert(0, str(REPO))
+    from depth import DepthNet, DepthPredictor, ModelConfig, PoseNet
+    from depth.inference_opt import fuse_conv_bn, optimize_for_inference, to_channels_last
+
+    warnings.filterwarnings("ignore")
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    base_rss = _rss_mib()
+    for w, h, batch in shapes:
+        cfg = ModelConfig(width=w, height=h)
+        net = (DepthNet(cfg) if net_name == "depth" else PoseNet(cfg)).eval()
+        x = torch.rand(batch, 3, h, w)
+        y = torch.rand(batch, 3, h, w)
+        ctx = contextlib.nullcontext
+        if variant == "eager":
+            model = net
+        elif variant == "channels_last":
+            model = to_channels_last(net)
+        elif variant == "fused":
+            model = fuse_conv_bn(net)
+        elif variant in ("fused_cl", "bf16", "compile"):
+            model = optimize_for_inference(net)
+            if variant == "compile":
+                model = torch.compile(model)
+            if variant == "bf16":
+                ctx = lambda: torch.autocast("cpu", dtype=torch.bfloat16)  # noqa: E731
+        if variant in ("channels_last", "fused_cl", "bf16", "compile"):
+            x, y = (t.contiguous(memory_format=torch.channels_last) for t in (x, y))
+
+        if variant == "onnxruntime":
+            import onnxruntime as ort
+
+            from depth.export import export_models, pose_path_for
+
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp) / "m.onnx"
+                pair = (net, None) if net_name == "depth" else (DepthNet(cfg).eval(), net)
+                export_models(pair, out, verify=False)
+                so = ort.SessionOptions()
+                so.intra_op_num_threads = threads
+                so.inter_op_num_threads = 1
+                path = out if net_name == "depth" else pose_path_for(out)
+                sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+            xn, yn = x.numpy(), y.numpy()
+            feeds = {"image": xn} if net_name == "depth" else {"img_tgt": xn, "img_ref": yn}
+            call = lambda: sess.run(None, feeds)  # noqa: E731
+        elif variant == "predictor":
+            frames = np.random.default_rng(0).integers(0, 256, (batch, 480, 640, 3), dtype=np.uint8)
+            pred = DepthPredictor((net, None) if net_name == "depth" else (DepthNet(cfg), net), device="cpu")
+            if net_name == "depth":
+                call = lambda: pred.predict_depth(frames)  # noqa: E731
+            else:
+                call = lambda: pred.predict_poses(frames, frames[::-1])  # noqa: E731
+        else:
+            def call():
+                with torch.inference_mode(), ctx():
+                    return model(x) if net_name == "depth" else model(x, y)
+
+        t0 = time.perf_counter()
+        call()  # first call (compile / ORT session warm-up) timed separately
+        first_s = time.perf_counter() - t0
+        ms = _median_ms(call, warmup, runs)
+        print(json.dumps({
+            "net": net_name, "variant": variant, "w": w, "h": h, "batch": batch,
+            "ms_per_frame": ms / batch, "ms_per_batch": ms, "first_call_s": first_s,
+            "peak_rss_mib": _rss_mib(), "base_rss_mib": base_rss,
+        }), flush=True)
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    w, h = text.lower().split("x")
+    return int(w), int(h)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", default="320x256,416x128,640x192", help="comma-separated WxH list")
+    ap.add_argument("--batches", default="1,4", help="comma-separated batch sizes")
+    ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS), help=f"subset of {','.join(VARIANTS)}")
+    ap.add_argument("--compile", action="store_true", help="add the torch.compile variant (slow to compile)")
+    ap.add_argument("--nets", default="depth,pose")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--json", metavar="FILE", help="also write all rows as JSON")
+    ap.add_argument("--worker", nargs=3, metavar=("NET", "VARIANT", "SHAPES"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker:
+        net, variant, shapes = args.worker
+        worker(net, variant, json.loads(shapes), args.threads, args.warmup, args.runs)
+        return 0
+
+    sizes = [_parse_size(s) for s in args.sizes.split(",")]
+    batches = [int(b) for b in args.batches.split(",")]
+    variants = [v for v in args.variants.split(",") if v]
+    if args.compile and "compile" not in variants:
+        variants.append("compile")
+    unknown = set(variants) - set(VARIANTS)
+    if unknown:
+        ap.error(f"unknown variants: {', '.join(sorted(unknown))}")
+    shapes = sorted(((w, h, b) for (w, h) in sizes for b in batches), key=lambda s: s[0] * s[1] * s[2])
+
+    try:
+        from tqdm import tqdm
+    except ImportError:  # the bench also runs without the package's extras
+        tqdm = lambda it, **k: it  # noqa: E731
+    rows = []
+    jobs = [(n, v) for n in args.nets.split(",") for v in variants]
+    env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
+    for net, variant in tqdm(jobs, desc="bench", unit="config"):
+        cmd = [sys.executable, __file__, "--threads", str(args.threads), "--warmup", str(args.warmup),
+               "--runs", str(args.runs), "--worker", net, variant, json.dumps(shapes)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO)
+        if proc.returncode != 0:
+            print(f"[{net}/{variant}] failed:\n{proc.stderr[-2000:]}", file=sys.stderr)
+            continue
+        rows += [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+
+    print(f"\nper-frame latency, median of {args.runs} runs, {args.threads} threads (ratio = eager / variant; >1 is faster)")
+    eager = {(r["net"], r["w"], r["h"], r["batch"]): r["ms_per_frame"] for r in rows if r["variant"] == "eager"}
+    print(f"{'net':5} {'size':>8} {'batch':>5} {'variant':>13} {'ms/frame':>9} {'x eager':>8} {'peak RSS MiB':>12} {'1st call s':>10}")
+    for r in sorted(rows, key=lambda r: (r["net"], r["w"] * r["h"], r["batch"], VARIANTS.index(r["variant"]))):
+        key = (r["net"], r["w"], r["h"], r["batch"])
+        ratio = eager.get(key, float("nan")) / r["ms_per_frame"]
+        size = f"{r['w']}x{r['h']}"
+        print(f"{r['net']:5} {size:>8} {r['batch']:>5} {r['variant']:>13} {r['ms_per_frame']:9.1f} {ratio:8.2f} "
+              f"{r['peak_rss_mib']:12.0f} {r['first_call_s']:10.2f}")
+
+    print("\nDepthNet + PoseNet per frame at 320x256 (target < 60 ms on 2 cores):")
+    for batch in batches:
+        for variant in variants:
+            d = [r for r in rows if (r["net"], r["variant"], r["w"], r["h"], r["batch"]) == ("depth", variant, 320, 256, batch)]
+            p = [r for r in rows if (r["net"], r["variant"], r["w"], r["h"], r["batch"]) == ("pose", variant, 320, 256, batch)]
+            if d and p:
+                total = d[0]["ms_per_frame"] + p[0]["ms_per_frame"]
+                print(f"  batch {batch} {variant:>13}: {total:6.1f} ms  ({'meets' if total < 60 else 'misses'} target)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
