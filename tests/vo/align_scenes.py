@@ -5,7 +5,8 @@ a procedural function of the 3-D hit point (of the object-local point for the mo
 moves with it). Rays go through pixel centres at integer coordinates with an asymmetric K, so the
 depth returned is exactly z in the OpenCV camera frame (directions have unit z).
 
-Not a test module (no test_ prefix); test files load it with ``load_scenes()``.
+Not a test module (no test_ prefix); test files load it by path (pytest's importlib mode does not
+put tests/ on sys.path).
 """
 
 from __future__ import annotations
@@ -96,10 +97,3 @@ class Scene:
         g = np.where(hit, texture(P), 0.0).reshape(h, w) * 255
         rgb = np.stack([g, g * 0.9 + 10, g * 0.8 + 20], -1).clip(0, 255).astype(np.uint8)
         return View(rgb, t.reshape(h, w).astype(np.float32), mover.reshape(h, w))
-
-
-def load_scenes():
-    """This module, for test files (pytest's importlib mode does not put tests/ on sys.path)."""
-    import sys
-
-    return sys.modules[__name__]

@@ -72,9 +72,10 @@ class AlignConfig:
     photometric_weight: float = 1.0  # multiplies the robustly normalised photometric term
     geometric_weight: float = 1.0
     affine_brightness: bool = True  # estimate I_cur ~ a * I_kf + b (DSO-style exposure change)
-    brightness_prior: float = 1e-2  # per-point weight pulling (a, b) to (1, 0): keeps them defined on flat images
-    robust_loss: Literal["huber", "tukey"] = "huber"
-    huber_k: float = 1.345  # in robust-scale units (95 % efficiency)
+    brightness_prior: float = 1e-4  # per-point weight pulling (a, b) to (1, 0): keeps them defined on flat images
+    robust_loss: Literal["huber", "cauchy", "tukey"] = "cauchy"  # redescending, yet smooth: see benches
+    huber_k: float = 1.345  # in robust-scale units (95 % efficiency at the Gaussian)
+    cauchy_c: float = 2.3849
     tukey_c: float = 4.685
     min_sigma_photometric: float = 2e-3  # floors of the robust scales (noise-free synthetic data)
     min_sigma_geometric: float = 5e-4
@@ -88,9 +89,10 @@ class AlignConfig:
     # tracking-loss detection
     min_valid_points: int = 150  # valid residual points at the finest level
     min_valid_ratio: float = 0.15  # of the selected points
-    min_inlier_ratio: float = 0.4
-    max_photometric_median: float = 0.08  # median |r_I| over valid points (intensity in [0, 1])
-    max_geometric_median: float = 0.04  # median |r_D| (~8 % depth disagreement)
+    # Defaults suit sensor depth; network depth (monocular) is less consistent: loosen max_geometric_median.
+    min_inlier_ratio: float = 0.6
+    max_photometric_median: float = 0.05  # median |r_I| over valid points (intensity in [0, 1])
+    max_geometric_median: float = 0.02  # median |r_D| (~4 % depth disagreement; sensor depth gives ~0.002)
     max_translation_change: float = 0.5  # from the initial guess, depth units
     max_rotation_change_deg: float = 30.0
     brightness_gain_range: tuple[float, float] = (0.5, 2.0)
@@ -102,8 +104,8 @@ class AlignConfig:
             raise ValueError(
                 f"AlignConfig.iterations needs one count per level ({self.levels}), got {list(self.iterations)}"
             )
-        if self.robust_loss not in ("huber", "tukey"):
-            raise ValueError(f"AlignConfig.robust_loss must be 'huber' or 'tukey', got {self.robust_loss!r}")
+        if self.robust_loss not in ("huber", "cauchy", "tukey"):
+            raise ValueError(f"AlignConfig.robust_loss must be 'huber', 'cauchy' or 'tukey', got {self.robust_loss!r}")
         if not (self.use_photometric or self.use_geometric):
             raise ValueError("AlignConfig: at least one of use_photometric / use_geometric must be true")
 
@@ -385,6 +387,8 @@ def _weights(x: np.ndarray, cfg: AlignConfig) -> np.ndarray:
     ax = np.abs(x)
     if cfg.robust_loss == "huber":
         return np.where(ax <= cfg.huber_k, 1.0, cfg.huber_k / np.maximum(ax, 1e-12)).astype(np.float32)
+    if cfg.robust_loss == "cauchy":
+        return (1.0 / (1.0 + (ax / cfg.cauchy_c) ** 2)).astype(np.float32)
     t = np.clip(1.0 - (ax / cfg.tukey_c) ** 2, 0.0, None)
     return (t * t).astype(np.float32)
 
@@ -394,18 +398,22 @@ def _rho(x: np.ndarray, cfg: AlignConfig) -> np.ndarray:
     if cfg.robust_loss == "huber":
         k = cfg.huber_k
         return np.where(ax <= k, 0.5 * ax * ax, k * (ax - 0.5 * k))
+    if cfg.robust_loss == "cauchy":
+        c = cfg.cauchy_c
+        return 0.5 * c * c * np.log1p((ax / c) ** 2)
     c = cfg.tukey_c
     return (c * c / 6.0) * (1.0 - np.clip(1.0 - (ax / c) ** 2, 0.0, None) ** 3)
 
 
 @dataclass
-class _Scales:
+class Scales:
     photo: float
     geo: float
 
 
-def _scales(res: Residuals, cfg: AlignConfig) -> _Scales:
-    return _Scales(
+def robust_scales(res: Residuals, cfg: AlignConfig) -> Scales:
+    """Robust scales (1.4826 MAD, floored) of the photometric and geometric residuals."""
+    return Scales(
         _robust_scale(res.r_photo[res.m_photo], cfg.min_sigma_photometric),
         _robust_scale(res.r_geo[res.m_geo], cfg.min_sigma_geometric),
     )
@@ -415,7 +423,7 @@ def _count(res: Residuals) -> int:
     return int(res.m_photo.sum() + res.m_geo.sum())
 
 
-def _cost(res: Residuals, sc: _Scales, brightness, cfg: AlignConfig, n_points: int) -> float:
+def _cost(res: Residuals, sc: Scales, brightness, cfg: AlignConfig, n_points: int) -> float:
     """The robust cost the normal equations minimise, divided by the level's point count."""
     cost = 0.0
     n_photo = int(res.m_photo.sum())
@@ -423,33 +431,44 @@ def _cost(res: Residuals, sc: _Scales, brightness, cfg: AlignConfig, n_points: i
         cost += cfg.photometric_weight * float(np.sum(_rho(res.r_photo / sc.photo, cfg)))
         if cfg.affine_brightness:
             a, b = brightness
-            lam = cfg.brightness_prior * n_photo / sc.photo**2
-            cost += 0.5 * lam * ((a - 1.0) ** 2 + b * b)
+            cost += 0.5 * brightness_prior_weight(res, sc, cfg) * ((a - 1.0) ** 2 + b * b)
     if res.m_geo.any():
         cost += cfg.geometric_weight * float(np.sum(_rho(res.r_geo / sc.geo, cfg)))
     return cost / max(n_points, 1)
 
 
-def _normal_equations(res: Residuals, sc: _Scales, brightness, cfg: AlignConfig):
+def residual_weights(res: Residuals, sc: Scales, cfg: AlignConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point weights (photometric, geometric) of the normal equations: robust IRLS weight x
+    term weight / scale^2, 0 where a point has no such residual. Public for tests and diagnostics."""
+    w_photo = _weights(res.r_photo / sc.photo, cfg) * res.m_photo * np.float32(cfg.photometric_weight / sc.photo**2)
+    w_geo = _weights(res.r_geo / sc.geo, cfg) * res.m_geo * np.float32(cfg.geometric_weight / sc.geo**2)
+    return w_photo, w_geo
+
+
+def brightness_prior_weight(res: Residuals, sc: Scales, cfg: AlignConfig) -> float:
+    """Weight of the prior pulling (a, b) to (1, 0), in the units of the normal equations."""
+    return cfg.brightness_prior * int(res.m_photo.sum()) / sc.photo**2
+
+
+def _normal_equations(res: Residuals, sc: Scales, brightness, cfg: AlignConfig):
     """Robustly weighted Gauss-Newton system H (8x8), g (8,), in units of the normalised residuals."""
     H = np.zeros((8, 8))
     g = np.zeros(8)
+    w_photo, w_geo = residual_weights(res, sc, cfg)
     n_photo = int(res.m_photo.sum())
     if n_photo:
-        w = _weights(res.r_photo / sc.photo, cfg) * res.m_photo * np.float32(cfg.photometric_weight / sc.photo**2)
-        Jw = res.J_photo * w[:, None]
+        Jw = res.J_photo * w_photo[:, None]
         H += Jw.T @ res.J_photo
         g += Jw.T @ res.r_photo
         if cfg.affine_brightness:
             a, b = brightness
-            lam = cfg.brightness_prior * n_photo / sc.photo**2
+            lam = brightness_prior_weight(res, sc, cfg)
             H[6, 6] += lam
             H[7, 7] += lam
             g[6] += lam * (a - 1.0)
             g[7] += lam * b
     if res.m_geo.any():
-        w = _weights(res.r_geo / sc.geo, cfg) * res.m_geo * np.float32(cfg.geometric_weight / sc.geo**2)
-        Jw = res.J_geo * w[:, None]
+        Jw = res.J_geo * w_geo[:, None]
         H += Jw.T @ res.J_geo
         g += Jw.T @ res.r_geo
     if not cfg.affine_brightness or n_photo == 0:
@@ -460,7 +479,7 @@ def _normal_equations(res: Residuals, sc: _Scales, brightness, cfg: AlignConfig)
     return H, g
 
 
-def _inliers(res: Residuals, sc: _Scales, cfg: AlignConfig) -> tuple[np.ndarray, np.ndarray]:
+def _inliers(res: Residuals, sc: Scales, cfg: AlignConfig) -> tuple[np.ndarray, np.ndarray]:
     """(inlier, outlier) bool arrays over the level's points; points without residuals are neither."""
     has = res.m_photo | res.m_geo
     bad = (res.m_photo & (np.abs(res.r_photo) > cfg.inlier_sigma * sc.photo)) | (
@@ -532,7 +551,7 @@ def align_prepared(
             if lvl == 0:
                 break
             continue
-        sc = _scales(res, cfg)
+        sc = robust_scales(res, cfg)
         cost = _cost(res, sc, ab, cfg, len(ref_l.points))
         lam = cfg.lm_lambda_init
         converged = False
@@ -552,7 +571,7 @@ def align_prepared(
             cost_new = _cost(res_new, sc, ab_new, cfg, len(ref_l.points)) if _count(res_new) >= 30 else np.inf
             if cost_new <= cost:
                 T, ab, res = T_new, ab_new, res_new
-                sc = _scales(res, cfg)
+                sc = robust_scales(res, cfg)
                 cost = _cost(res, sc, ab, cfg, len(ref_l.points))
                 lam = max(lam * 0.25, 1e-9)
                 if (
