@@ -62,11 +62,11 @@ class SynthConfig:
     pseudo_shift_range: tuple[float, float] = (-0.3, 0.3)  # shift, as a fraction of the frame's min depth
     pseudo_gamma_range: tuple[float, float] = (0.85, 1.15)  # monotone non-linearity depth**gamma
     pseudo_distortion: float = 0.04  # std of the smooth multiplicative error (log units)
-    pseudo_distortion_cells: int = 3  # its spatial frequency: control points across the image
+    pseudo_distortion_cells: int = 3  # its spatial frequency: control-point spacings across the image
     pseudo_smooth_px: float = 1.5  # Gaussian smoothing of the geometry within surfaces, pixels
     pseudo_noise: float = 0.01  # std of the log-depth noise that is smooth within each surface...
-    pseudo_noise_px: float = 4.0  # ... over this many pixels (Gaussian sigma)
-    pseudo_noise_after: float = 0.0005  # white log-depth noise on top (normals from it stay usable)
+    pseudo_noise_cells: int = 12  # ... at this spatial frequency (control-point spacings across the image)
+    pseudo_noise_after: float = 0.0003  # white log-depth noise on top (small: normals from it stay usable)
 
     def validate(self) -> None:
         """Raise ValueError naming the field for values the generator cannot work with."""
@@ -99,8 +99,8 @@ class SynthConfig:
             (0 < self.pseudo_gamma_range[0] <= self.pseudo_gamma_range[1], "pseudo_gamma_range",
              "a positive increasing range"),
             (self.pseudo_distortion_cells >= 1, "pseudo_distortion_cells", "at least 1"),
-            (min(self.pseudo_distortion, self.pseudo_smooth_px, self.pseudo_noise, self.pseudo_noise_px,
-                 self.pseudo_noise_after) >= 0,
+            (self.pseudo_noise_cells >= 1, "pseudo_noise_cells", "at least 1"),
+            (min(self.pseudo_distortion, self.pseudo_smooth_px, self.pseudo_noise, self.pseudo_noise_after) >= 0,
              "pseudo_*", "non-negative"),
         ]
         for ok, name, expected in checks:
@@ -111,6 +111,5 @@ class SynthConfig:
         if name == "width/height":
             return f"{self.width}x{self.height}"
         if name == "pseudo_*":
-            return (self.pseudo_distortion, self.pseudo_smooth_px, self.pseudo_noise, self.pseudo_noise_px,
-                    self.pseudo_noise_after)
+            return (self.pseudo_distortion, self.pseudo_smooth_px, self.pseudo_noise, self.pseudo_noise_after)
         return getattr(self, name)

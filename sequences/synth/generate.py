@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,6 +76,21 @@ def sample_mover_surfaces(model: MoverModel, T_world_mover: np.ndarray, per_fram
     return world.reshape(-1, 3)
 
 
+def _write_frame(out: Path, name: str, frame, pseudo: np.ndarray) -> None:
+    import cv2
+
+    max_m = 65535 / DEPTH_SCALE  # farther is not representable: invalid (0) rather than clipped
+    depth_png = np.where(frame.depth <= max_m, np.rint(frame.depth * DEPTH_SCALE), 0).astype(np.uint16)
+    for path, img in (
+        (out / "rgb" / f"{name}.png", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)),
+        (out / "depth" / f"{name}.png", depth_png),
+        (out / "mask" / f"{name}.png", frame.mask.astype(np.uint8) * 255),
+    ):
+        if not cv2.imwrite(str(path), img):
+            raise OSError(f"{path}: could not write the image")
+    np.save(out / "pseudo_depth" / f"{name}.npy", pseudo)
+
+
 def _write_plys(out: Path, scene, movers, T_world_movers, cfg, rng) -> None:
     import open3d as o3d
 
@@ -137,7 +154,6 @@ def generate_sequence(
     own settings (not on ``frames`` or ``movers``). ``sequence.yaml`` is written last: a directory
     that has it holds a complete sequence. Returns the output directory.
     """
-    import cv2
     import yaml
     from tqdm import tqdm
 
@@ -158,20 +174,17 @@ def generate_sequence(
     names = [timestamp_name(t) for t in times]
     if len(set(names)) != len(names):
         raise ValueError(f"synth config: fps {cfg.fps} is too high for timestamps with 6 decimals")
-    max_m = 65535 / DEPTH_SCALE
-    for i in tqdm(range(cfg.frames), desc="synth", unit="frame", disable=not progress):
-        frame = renderer.render_frame(T_world_cam[i], [T[i] for T in T_world_movers], noise_rng)
-        pseudo = simulate_pseudo_depth(frame.depth, frame.surface, pseudo_rng, cfg)
-        depth_png = np.where(frame.depth <= max_m, np.rint(frame.depth * DEPTH_SCALE), 0).astype(np.uint16)
-        n = names[i]
-        for path, img in (
-            (out / "rgb" / f"{n}.png", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)),
-            (out / "depth" / f"{n}.png", depth_png),
-            (out / "mask" / f"{n}.png", frame.mask.astype(np.uint8) * 255),
-        ):
-            if not cv2.imwrite(str(path), img):
-                raise OSError(f"{path}: could not write the image")
-        np.save(out / "pseudo_depth" / f"{n}.npy", pseudo)
+    # PNG encoding and file writes (which release the GIL) overlap the next frame's rendering
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending: deque = deque()
+        for i in tqdm(range(cfg.frames), desc="synth", unit="frame", disable=not progress):
+            frame = renderer.render_frame(T_world_cam[i], [T[i] for T in T_world_movers], noise_rng)
+            pseudo = simulate_pseudo_depth(frame.depth, frame.surface, pseudo_rng, cfg)
+            pending.append(pool.submit(_write_frame, out, names[i], frame, pseudo))
+            while len(pending) > 4:  # bounded: errors surface early and memory stays small
+                pending.popleft().result()
+        for f in pending:
+            f.result()
 
     _write_plys(out, scene, movers, T_world_movers, cfg, world.ply_rng)
     lines = ["# synthetic movers: T_world_mover per frame and mover", "# timestamp mover_id tx ty tz qx qy qz qw"]

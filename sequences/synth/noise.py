@@ -24,23 +24,23 @@ class ValueNoise:
     """Smoothstep-weighted bilinear interpolation of random values on the integer lattice."""
 
     def __init__(self, rng: np.random.Generator):
-        self._n = _TABLE
-        self._table = (rng.random(_TABLE * _TABLE, dtype=np.float32) * 2.0 - 1.0).astype(np.float32)
+        n = _TABLE
+        self._n = n
+        table = (rng.random(n * n, dtype=np.float32) * 2.0 - 1.0).astype(np.float32).reshape(n, n)
+        # one extra row and column repeating the first: the +1 neighbours need no wrap-around
+        self._table = np.pad(table, ((0, 1), (0, 1)), mode="wrap").ravel()
 
     def __call__(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """u, v (N,) float32 in lattice units -> (N,) float32 in [-1, 1]."""
-        n, m, t = self._n, self._n - 1, self._table
+        n, m, t = self._n + 1, self._n - 1, self._table
         fu, fv = np.floor(u), np.floor(v)
         a, b = u - fu, v - fv
         a = a * a * (3.0 - 2.0 * a)  # C1 across cell borders
         b = b * b * (3.0 - 2.0 * b)
-        iu = fu.astype(np.int32) & m
-        iv = fv.astype(np.int32) & m
-        iu1 = (iu + 1) & m
-        iv1 = ((iv + 1) & m) * n
-        iv *= n
-        t00, t01 = np.take(t, iv + iu), np.take(t, iv + iu1)
-        t10, t11 = np.take(t, iv1 + iu), np.take(t, iv1 + iu1)
+        i00 = (fv.astype(np.int32) & m) * n + (fu.astype(np.int32) & m)
+        t00, t01 = np.take(t, i00), np.take(t, i00 + 1)
+        i00 += n
+        t10, t11 = np.take(t, i00), np.take(t, i00 + 1)
         c0 = t00 + a * (t01 - t00)
         c1 = t10 + a * (t11 - t10)
         return c0 + b * (c1 - c0)
@@ -48,7 +48,7 @@ class ValueNoise:
     def cell_value(self, iu: np.ndarray, iv: np.ndarray) -> np.ndarray:
         """A random value in [-1, 1] per integer cell (per plank, per tile)."""
         m = self._n - 1
-        return np.take(self._table, (iv.astype(np.int32) & m) * self._n + (iu.astype(np.int32) & m))
+        return np.take(self._table, (iv.astype(np.int32) & m) * (self._n + 1) + (iu.astype(np.int32) & m))
 
 
 def octave_weight(cell_m: float, footprint_m: np.ndarray) -> np.ndarray:
@@ -84,5 +84,9 @@ def fbm(
         su, sv = np.float32(stretch[0] / cell), np.float32(stretch[1] / cell)
         ou = np.float32(offset[0] + 37.17 * (k + 1))
         ov = np.float32(offset[1] + 91.53 * (k + 1))
-        out += np.float32(gain) * w * noise(u * su + ou, v * sv + ov)
+        some = np.flatnonzero(w > 0)
+        if len(some) < 0.6 * len(w):  # a fine octave only near pixels show: evaluate just those
+            out[some] += np.float32(gain) * w[some] * noise(u[some] * su + ou, v[some] * sv + ov)
+        else:
+            out += np.float32(gain) * w * noise(u * su + ou, v * sv + ov)
     return out

@@ -8,10 +8,10 @@ the ground-truth depth (movers included):
 1. geometry smoothed *within* each surface (normalised convolution of inverse depth per surface
    id: exact on the inside of a plane, where inverse depth is affine in the image; rounds the
    creases of an object; never mixes two objects, so boundaries stay sharp);
-2. x log-depth errors: a smooth random field over the image (a few control points, bicubic), a
+2. log-depth errors: a smooth random field over the image (a few control points, bicubic), a
    multiplicative error of a few percent that keeps clearly different depths in order but makes
-   the result no affine function of depth; plus noise smoothed within each surface (smooth on a
-   surface, independent across boundaries); plus a little white noise;
+   the result no affine function of depth; plus noise that is smooth on each surface and
+   independent across surfaces; plus a little white noise;
 3. a monotone non-linearity depth**gamma, then a scale and a shift, all drawn per frame (each
    teacher run is independent).
 """
@@ -24,32 +24,43 @@ import numpy as np
 from sequences.synth.config import SynthConfig
 
 
-def _smooth_field(rng: np.random.Generator, h: int, w: int, cells: int, std: float) -> np.ndarray:
-    """A smooth random field (H, W) with ~``cells`` bumps across the longer side."""
-    gw = cells + 3
-    gh = max(2, int(round(gw * h / w)))
+def _smooth_field(rng: np.random.Generator, h: int, w: int, spacing_px: float, std: float) -> np.ndarray:
+    """A smooth random field (H, W) of the given std: bicubic through random control points
+    ``spacing_px`` pixels apart."""
+    gw = int(np.ceil(w / spacing_px)) + 3
+    gh = int(np.ceil(h / spacing_px)) + 3
     grid = rng.normal(0.0, std, (gh, gw)).astype(np.float32)
     return cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
 
 
 def _smooth_within(x: np.ndarray, ids: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian blur of x that never mixes values across different ``ids`` (normalised convolution)."""
+    """Gaussian smoothing of x that never mixes values across different ``ids``.
+
+    Separable normalised convolution: along rows, then along columns, each neighbour weighted by the
+    Gaussian and by whether it carries the same id (outside the image counts as another id). An
+    affine function of the pixel coordinates is kept exactly away from boundaries.
+    """
     if sigma <= 0:
         return x.copy()
-    out = x.copy()
     r = int(np.ceil(3 * sigma))
-    for i in np.unique(ids):  # one blur per surface in view (tens), each over its bounding box only
-        m = ids == i
-        rows, cols = np.flatnonzero(m.any(1)), np.flatnonzero(m.any(0))
-        y0, y1 = max(rows[0] - r, 0), min(rows[-1] + r + 1, x.shape[0])
-        x0, x1 = max(cols[0] - r, 0), min(cols[-1] + r + 1, x.shape[1])
-        mw = m[y0:y1, x0:x1].astype(np.float32)
-        # outside the image counts as missing, like another surface
-        num = cv2.GaussianBlur(x[y0:y1, x0:x1] * mw, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-        den = cv2.GaussianBlur(mw, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-        sub = out[y0:y1, x0:x1]
-        sel = mw > 0
-        sub[sel] = num[sel] / den[sel]
+    g = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2).astype(np.float32)
+    out = x.astype(np.float32)
+    for axis in (1, 0):  # a loop over the 2r + 1 offsets, each a whole-image operation
+        n = out.shape[axis]
+        num = np.zeros_like(out)
+        den = np.zeros_like(out)
+        for k, gk in zip(range(-r, r + 1), g):
+            if abs(k) >= n:
+                continue
+            dst = [slice(None), slice(None)]
+            src = [slice(None), slice(None)]
+            dst[axis] = slice(max(0, -k), n - max(0, k))
+            src[axis] = slice(max(0, k), n - max(0, -k))
+            dst, src = tuple(dst), tuple(src)
+            same = (ids[src] == ids[dst]).astype(np.float32) * gk
+            num[dst] += same * out[src]
+            den[dst] += same
+        out = num / den  # den >= g[r] > 0: a pixel always counts itself
     return out
 
 
@@ -71,12 +82,17 @@ def simulate_pseudo_depth(
 
     inv = _smooth_within(1.0 / d, ids, cfg.pseudo_smooth_px)
     x = -np.log(inv)
-    x += _smooth_field(rng, h, w, cfg.pseudo_distortion_cells, cfg.pseudo_distortion)
-    # white noise blurred with sigma s keeps 1 / (2 sqrt(pi) s) of its std: draw it larger, so that
-    # pseudo_noise is the std of what is left
-    s = cfg.pseudo_noise_px
-    gain = 2.0 * np.sqrt(np.pi) * s if s > 0 else 1.0
-    x += _smooth_within(rng.normal(0.0, cfg.pseudo_noise * gain, (h, w)).astype(np.float32), ids, s)
+    x += _smooth_field(rng, h, w, max(w, h) / cfg.pseudo_distortion_cells, cfg.pseudo_distortion)
+    # noise that is smooth on each surface and independent across surfaces: two smooth fields
+    # mixed with random weights per surface id
+    spacing = max(w, h) / cfg.pseudo_noise_cells
+    n1 = _smooth_field(rng, h, w, spacing, 1.0)
+    n2 = _smooth_field(rng, h, w, spacing, 1.0)
+    uid, inverse = np.unique(ids, return_inverse=True)
+    ab = rng.normal(0.0, np.sqrt(0.5), (len(uid), 2)).astype(np.float32)
+    a, b = ab[inverse.reshape(h, w), 0], ab[inverse.reshape(h, w), 1]
+    scale_n = cfg.pseudo_noise / max(float(np.std(n1)), 1e-6)  # bicubic smoothing lowers the std
+    x += scale_n * (a * n1 + b * n2)
     x += rng.normal(0.0, cfg.pseudo_noise_after, (h, w)).astype(np.float32)
 
     gamma = rng.uniform(*cfg.pseudo_gamma_range)

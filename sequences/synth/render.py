@@ -143,7 +143,9 @@ class Renderer:
         self._tri_surface = np.concatenate([t[3] for t in tables])
         tex_of_surface = np.array([s.texture for s in self.surfaces], np.int32)
         tint = np.stack([s.tint for s in self.surfaces]).astype(np.float32)
-        self._tri_texture = tex_of_surface[self._tri_surface]
+        if len(self.textures) >= 2**15:
+            raise ValueError(f"synth: {len(self.textures)} textures is too many (at most 32767)")
+        self._tri_texture = tex_of_surface[self._tri_surface].astype(np.int16)
         self._tri_tint = tint[self._tri_surface]
         self._lights = [
             (_unit(cfg.light_dir), np.float32(cfg.light_strength)),
@@ -224,7 +226,7 @@ class Renderer:
         if len(idx):
             rgb[idx] = self._shade(idx, depth[idx], dirs[idx], point[idx], tri[idx], mover[idx], T_world_movers)
         if rng is not None and self.cfg.rgb_noise_std > 0:
-            rgb += rng.normal(0.0, self.cfg.rgb_noise_std, rgb.shape).astype(np.float32)
+            rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(self.cfg.rgb_noise_std)
         h, w = self.height, self.width
         return RenderedFrame(
             rgb=np.clip(np.rint(rgb), 0, 255).astype(np.uint8).reshape(h, w, 3),
@@ -250,7 +252,7 @@ class Renderer:
         u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
 
         tex = self._tri_texture[tri]
-        order = np.argsort(tex, kind="stable")
+        order = np.argsort(tex, kind="stable")  # int16 ids: numpy's stable sort is a radix sort
         bounds = np.flatnonzero(np.diff(tex[order])) + 1
         albedo = np.empty((len(idx), 3), np.float32)
         for group in np.split(order, bounds):  # one vectorised call per texture, not per pixel

@@ -163,7 +163,7 @@ def test_parameters_take_effect(frames):
     # each error term, switched on alone, makes a difference
     for field, value in (("pseudo_distortion", 0.04), ("pseudo_noise", 0.01), ("pseudo_gamma_range", (1.1, 1.1))):
         q = simulate_pseudo_depth(f.depth, f.surface, np.random.default_rng(0), dataclasses.replace(plain, **{field: value}))
-        assert np.abs(np.log(q[inner] / p[inner])).mean() > 0.003, field
+        assert np.abs(np.log(q[inner] / p[inner])).mean() > 0.002, field
 
 
 def test_invalid_depth_is_filled_far_and_all_invalid_is_an_error(frames):
