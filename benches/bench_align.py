@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as tests/conftest.py: no OpenMP spinning on a shared machine
 import platform
 import sys
 import time
@@ -36,14 +38,31 @@ from vo.align.result import invert_se3  # noqa: E402
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "7scenes_redkitchen_0-499"
 
 
-def _median_ms(fn, repeat: int) -> float:
+class Timing(float):
+    """Median milliseconds (a float) that also remembers the best run: under load the best run is
+    closer to what an idle machine does."""
+
+    best: float
+
+    def __str__(self):
+        return f"{float(self):6.1f} ms (best {self.best:5.1f})"
+
+
+def _median_ms(fn, repeat: int) -> Timing:
     fn()  # warm-up
     times = []
     for _ in range(repeat):
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
-    return 1e3 * float(np.median(times))
+    out = Timing(1e3 * float(np.median(times)))
+    out.best = 1e3 * float(np.min(times))
+    return out
+
+
+def _summary(ts: list[Timing]) -> str:
+    """Median over pairs of the per-pair medians, and the best run over all pairs."""
+    return f"{np.median(ts):6.1f} ms (best {min(t.best for t in ts):5.1f})"
 
 
 def bench_speed(data: Path, size, repeat: int) -> None:
@@ -64,62 +83,89 @@ def bench_speed(data: Path, size, repeat: int) -> None:
         )
     w, h = size
     n_pts = [len(level.points) for level in ref.levels]
-    print(f"\n== speed at {w}x{h} (median of {repeat} runs, 4 real pairs 5 frames apart) ==")
-    print(f"direct: prepare_reference {np.median(t_ref):6.1f} ms (once per keyframe; points per level {n_pts})")
-    print(f"direct: prepare_frame     {np.median(t_frame):6.1f} ms")
-    print(f"direct: align_prepared    {np.median(t_align):6.1f} ms ({np.median(its):.0f} LM iterations)")
-    print(f"direct: per frame pair    {np.median(t_frame) + np.median(t_align):6.1f} ms (frame + align)")
-    print(f"open3d: rgbd_odometry     {np.median(t_o3d):6.1f} ms (incl. information matrix)")
+    print(f"\n== speed at {w}x{h} (median of {repeat} runs x 4 real pairs 5 frames apart; best run) ==")
+    print(f"direct: prepare_reference {_summary(t_ref)} once per keyframe; points per level {n_pts}")
+    print(f"direct: prepare_frame     {_summary(t_frame)}")
+    print(f"direct: align_prepared    {_summary(t_align)} ({np.median(its):.0f} LM iterations)")
+    print(f"direct: per frame pair    {np.median(t_frame) + np.median(t_align):6.1f} ms (frame + align, medians)")
+    print(f"open3d: rgbd_odometry     {_summary(t_o3d)} incl. information matrix")
     bench_kernel(ref, fr, cfg, repeat)
 
 
 def bench_kernel(ref, fr, cfg, repeat: int) -> None:
-    """One residual + Jacobian evaluation of the finest level: numpy (used) vs a torch port."""
+    """One residual + Jacobian evaluation of the finest level: numpy (used) vs a faithful torch port,
+    checked to give the same numbers first."""
     import torch
 
     level, stack = ref.levels[0], fr.stacks[0]
-    T = np.eye(4)
-    t_np = _median_ms(lambda: evaluate_residuals(level, stack, T, (1.0, 0.0), cfg), 5 * repeat)
+    T = invert_se3(np.eye(4))
+    ab = (1.0, 0.0)
     tl = {
         "X": torch.from_numpy(level.points),
         "I": torch.from_numpy(level.intensity),
         "J": torch.from_numpy(level.J_photo),
+        "ok": torch.from_numpy(level.photo_ok),
         "stack": torch.from_numpy(stack).permute(2, 0, 1)[None].contiguous(),
         "K": level.K,
+        "min_depth": cfg.min_depth,
     }
-    Tt = torch.eye(4)
-    t_th = _median_ms(lambda: _torch_residuals(tl, Tt), 5 * repeat)
+    tl["dmin"] = -torch.nn.functional.max_pool2d(-tl["stack"][:, 1:2], 2, stride=1)  # per frame, not timed
+    Tt = torch.from_numpy(T.astype(np.float32))
+    res = evaluate_residuals(level, stack, T, ab, cfg)
+    th = _torch_residuals(tl, Tt, ab)
+    m = res.m_geo  # rows of points without a geometric residual carry no meaning
+    for name, a, b in zip(("r_photo", "J_photo", "r_geo", "J_geo"), (res.r_photo, res.J_photo, res.r_geo, res.J_geo[m]),
+                          (th[0], th[1], th[2], th[3][torch.from_numpy(m)])):
+        np.testing.assert_allclose(a, b.numpy(), rtol=1e-3, atol=2e-3, err_msg=name)  # grid_sample rounding
+    t_np = _median_ms(lambda: evaluate_residuals(level, stack, T, ab, cfg), 5 * repeat)
+    t_th = _median_ms(lambda: _torch_residuals(tl, Tt, ab), 5 * repeat)
     print(
-        f"kernel ({len(level.points)} points, residuals+Jacobians): numpy {t_np:.3f} ms, "
-        f"torch {t_th:.3f} ms ({torch.get_num_threads()} threads)"
+        f"kernel ({len(level.points)} points, residuals + Jacobians, same outputs): numpy {t_np:.3f} ms "
+        f"(best {t_np.best:.3f}), torch {t_th:.3f} ms (best {t_th.best:.3f}; {torch.get_num_threads()} threads)"
     )
 
 
-def _torch_residuals(tl, T):
-    """The same maths as vo.align.direct.evaluate_residuals, in torch (bench only)."""
+def _torch_residuals(tl, T, brightness):
+    """vo.align.direct.evaluate_residuals in torch, same outputs (bench only)."""
     import torch
     import torch.nn.functional as F
 
     X, K = tl["X"], tl["K"]
+    a, b = brightness
     R, t = T[:3, :3], T[:3, 3]
     Y = X @ R.T + t
-    z = Y[:, 2].clamp(min=1e-3)
-    u = K[0, 0] * Y[:, 0] / z + K[0, 2]
-    v = K[1, 1] * Y[:, 1] / z + K[1, 2]
-    h, w = tl["stack"].shape[-2:]
+    z = Y[:, 2]
+    front = z > 0.5 * tl["min_depth"]
+    zs = torch.where(front, z, torch.ones_like(z))
+    iz = 1 / zs
+    u = K[0, 0] * Y[:, 0] * iz + K[0, 2]
+    v = K[1, 1] * Y[:, 1] * iz + K[1, 2]
+    st = tl["stack"]
+    h, w = st.shape[-2:]
+    valid = front & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
     grid = torch.stack([2 * u / (w - 1) - 1, 2 * v / (h - 1) - 1], -1)[None, None]
-    vals = F.grid_sample(tl["stack"], grid, align_corners=True)[0, :, 0].T  # (N, 4)
-    r_photo = vals[:, 0] - tl["I"]
-    J_photo = torch.cat([tl["J"], -tl["I"][:, None], -torch.ones_like(z)[:, None]], 1)
-    dc, s = vals[:, 1], vals[:, 1] + z
-    r_geo = (dc - z) / s
+    vals = F.grid_sample(st, grid, align_corners=True)[0, :, 0].T  # (N, 4)
+    # all four neighbours need a usable depth: the 2x2 min-pooled depth (per frame) at the same points
+    dmin = tl["dmin"]
+    gmin = torch.stack([2 * torch.floor(u).clamp(0, w - 2) / (w - 2) - 1, 2 * torch.floor(v).clamp(0, h - 2) / (h - 2) - 1], -1)
+    dmin_at = F.grid_sample(dmin, gmin[None, None], mode="nearest", align_corners=True)[0, 0, 0]
+    m_photo = valid & tl["ok"]
+    r_photo = torch.where(m_photo, vals[:, 0] - (a * tl["I"] + b), torch.zeros_like(z))
+    scale = torch.tensor([a] * 6 + [1.0, 1.0])
+    J_photo = tl["J"] * scale
+    m_geo = valid & (dmin_at > 0)
+    dc = vals[:, 1]
+    s = dc + zs
+    r_geo = torch.where(m_geo, (dc - zs) / s, torch.zeros_like(z))
     inv = 2 / (s * s)
-    dq = torch.stack([vals[:, 2] * K[0, 0] / z, vals[:, 3] * K[1, 1] / z,
-                      -(vals[:, 2] * K[0, 0] * Y[:, 0] + vals[:, 3] * K[1, 1] * Y[:, 1]) / (z * z)], 1)
-    dr = dq * (z * inv)[:, None]
-    dr[:, 2] -= dc * inv
+    k = zs * inv
+    gu, gv = vals[:, 2], vals[:, 3]
+    dr = torch.stack(
+        [gu * K[0, 0] * iz * k, gv * K[1, 1] * iz * k, -(gu * K[0, 0] * Y[:, 0] + gv * K[1, 1] * Y[:, 1]) * iz * iz * k - dc * inv],
+        1,
+    )
     c = dr @ R
-    J_geo = torch.cat([c, torch.cross(X, c, dim=1)], 1)
+    J_geo = torch.cat([c, torch.cross(X, c, dim=1), torch.zeros(len(X), 2)], 1)
     return r_photo, J_photo, r_geo, J_geo
 
 
@@ -133,7 +179,7 @@ def chain(seq, n_frames: int, method: str, init: str):
     T_prev_cur_last = np.eye(4)
     fails, times = 0, []
     ref = prepare_reference(frames[0].image, frames[0].depth, frames[0].K, cfg) if method == "direct" else None
-    for i in tqdm(range(1, n_frames), desc=f"{method}/{init}", leave=False):
+    for i in tqdm(range(1, n_frames), desc=f"{method}/{init}", leave=False, mininterval=2.0):
         prev, cur = frames[-1], seq[i]
         guess = T_prev_cur_last if init == "constant_velocity" else np.eye(4)
         t = time.perf_counter()

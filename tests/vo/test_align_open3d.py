@@ -120,6 +120,8 @@ def test_failures_return_the_guess(pair):
         open3d_align(kf.image, kf.depth, cur.image, None, K, np.eye(4))
     with pytest.raises(ValueError, match="method"):
         Open3DOdometryConfig(method="icp")
+    with pytest.raises(ValueError, match="depth_huber_delta"):
+        Open3DOdometryConfig(depth_outlier_trunc=0.04)
 
 
 def test_real_pair(shared_data):

@@ -5,8 +5,10 @@ into the current frame, Y = T_cur_kf · X, and projected, q = pi(Y). Two residua
 - photometric  r_I = I_cur(q) - (a · I_kf(p) + b), with an optional affine brightness (a, b) as in DSO;
 - geometric    r_D = (D_cur(q) - Y_z) / (D_cur(q) + Y_z), the same normalisation as SC-Depth's
   D_diff, so it is unit-free (works with metric sensor depth and with network depth units).
-Each is scaled by a robust scale (1.4826 · MAD, floored) and weighted by Huber or Tukey weights;
-points whose residuals are outliers get weight ~0, and pixels in an ``exclude_mask`` none.
+Each is scaled by a robust scale (1.4826 · MAD, floored) and weighted by IRLS weights of a robust
+loss (Cauchy by default: redescending like Tukey, so a mover covering a fifth of the image does not
+pull the estimate as it does with Huber, yet smooth enough not to lock onto a wrong basin as Tukey
+did on real pairs); outliers get weight ~0, and pixels in an ``exclude_mask`` none.
 
 Solver. Coarse-to-fine Levenberg-Marquardt on T_cur_kf <- T_cur_kf · exp(delta), delta = (v, w),
 jointly with (a, b). The photometric Jacobian is taken at the keyframe, inverse-compositional style:
@@ -20,8 +22,9 @@ Both Jacobians are w.r.t. the same delta, so they are summed in one 8x8 normal e
 Speed. Semi-dense selection (DSO/LSD style): in each block of the image the pixel with the largest
 intensity gradient and a usable depth, a few thousand points per level. One iteration is a handful
 of vectorised numpy operations over those points plus one bilinear gather of a 4-channel current
-image (intensity, depth, depth gradients); benches/bench_align.py measures it (numpy beat torch at
-these sizes: per-call overhead dominates with a few thousand points).
+image (intensity, depth, depth gradients) with ``np.take``; benches/bench_align.py measures it
+against a torch port with the same outputs (numpy ~1.5x faster at these sizes: per-call overhead
+dominates with a few thousand points).
 
 Output. ``AlignResult`` with T_kf_cur and the Gauss-Newton information (affine terms marginalised by
 Schur complement) converted to GTSAM's convention (see result.py). Failures (too few pixels, high

@@ -28,7 +28,7 @@ from vo.align.result import AlignResult, failed_result, information_left_to_gtsa
 @dataclass
 class Open3DOdometryConfig:
     method: Literal["hybrid", "intensity", "point_to_plane"] = "hybrid"
-    iterations: tuple[int, ...] = (6, 5, 10)  # per level, finest level first (Open3D takes coarsest first)
+    iterations: tuple[int, ...] = (3, 5, 10)  # per level, finest first (Open3D's default, which lists coarsest first)
     depth_max: float = 4.0  # depth units (metres); farther depths are ignored
     depth_outlier_trunc: float = 0.07  # correspondences whose depths differ more are outliers
     depth_huber_delta: float = 0.05
@@ -45,6 +45,12 @@ class Open3DOdometryConfig:
             raise ValueError(f"Open3DOdometryConfig.method: unknown {self.method!r}")
         if not self.iterations:
             raise ValueError("Open3DOdometryConfig.iterations must list at least one level")
+        if self.depth_huber_delta > self.depth_outlier_trunc:
+            # Open3D would only warn, once per call, and silently fall back to a plain L2 loss
+            raise ValueError(
+                f"Open3DOdometryConfig: depth_huber_delta ({self.depth_huber_delta}) must not exceed "
+                f"depth_outlier_trunc ({self.depth_outlier_trunc})"
+            )
 
 
 def _rgbd(o3d, image: np.ndarray, depth: np.ndarray):

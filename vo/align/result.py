@@ -38,10 +38,10 @@ class AlignResult:
     information: np.ndarray  # (6, 6) float64, GTSAM Pose3 order (rot, trans), right perturbation
     success: bool
     reason: str  # one of REASONS
-    inlier_ratio: float = 0.0  # inliers / valid residual points (finest level)
+    inlier_ratio: float = 0.0  # inliers / valid residual points (finest level; open3d: its fitness)
     valid_ratio: float = 0.0  # points that project validly into the current frame / points tried
     photometric_rms: float = float("nan")  # over inliers, intensity in [0, 1] after brightness fit
-    geometric_rms: float = float("nan")  # over inliers, relative depth residual (D_diff-like)
+    geometric_rms: float = float("nan")  # over inliers, relative depth residual (open3d: its inlier_rmse)
     iterations: int = 0  # Gauss-Newton iterations over all levels
     num_points: int = 0  # residual points used at the finest level
     brightness: tuple[float, float] = (1.0, 0.0)  # (a, b): I_cur ~ a * I_kf + b
