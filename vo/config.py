@@ -1,0 +1,267 @@
+"""``VOConfig``: every parameter of the VO loop, one source of defaults.
+
+It nests the stage configs of the modules the loop calls (aligner, dynamic mask, pose graph, loop
+closure, fusion, rerun logging, evaluation) plus the loop's own (keyframes, tracking, graph edges,
+monocular mode). ``scvo run`` saves the resolved config as ``DIR/config.yaml``
+(``depth.config.save_config``); ``load_vo_config`` reads one back, ``--set key=value`` overrides
+dotted keys (``depth.config.apply_overrides``).
+
+Units: lengths in the loop's own sections that must work for metric sensor depth *and* network
+depth units are relative to the keyframe's median depth (``*_ratio``); the nested module configs
+keep their own units (documented there).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from typing import Literal
+
+from depth.config import apply_overrides, config_from_dict, load_config
+from sequences.evaluation import DEFAULT_MAX_DIFF, DEFAULT_RPE_DELTA, DEFAULT_RPE_UNIT, RpeUnit
+from vo.align import AlignerConfig
+from vo.dynamic_mask import DynamicMaskConfig
+from vo.fusion import FusionConfig
+from vo.loop_closure import LoopClosureConfig
+from vo.pose_graph import PoseGraphConfig
+from vo.rerun_log import RerunLogConfig
+
+# "auto" is resolved per run (``VOConfig.resolve``): depth "net" when a checkpoint is given, else
+# "sensor"; pose "both" (PoseNet guess refined by alignment) with depth "net", else "align".
+DepthSource = Literal["auto", "sensor", "net"]
+PoseSource = Literal["auto", "posenet", "align", "both"]
+
+
+@dataclass
+class KeyframeConfig:
+    """When the current frame becomes the next keyframe (any criterion suffices)."""
+
+    max_translation_ratio: float = 0.10  # |t_kf_cur| / the keyframe's median depth
+    max_rotation_deg: float = 10.0
+    min_valid_ratio: float = 0.55  # overlap: share of the keyframe's points still seen by the frame
+    min_inlier_ratio: float = 0.65  # alignment inliers (a mover or bad texture took over)
+    max_frames: int = 60  # at most this many frames per keyframe (0 = no limit)
+    min_frames: int = 2  # at least this many frames between keyframes (tracking loss excepted)
+
+    def __post_init__(self):
+        if self.max_translation_ratio <= 0 or self.max_rotation_deg <= 0:
+            raise ValueError("KeyframeConfig: max_translation_ratio and max_rotation_deg must be > 0")
+        if self.min_frames < 1 or self.max_frames < 0:
+            raise ValueError(f"KeyframeConfig: need min_frames >= 1 and max_frames >= 0, got {self.min_frames}, {self.max_frames}")
+
+
+@dataclass
+class TrackerConfig:
+    """Initial guesses, re-alignment with the moving-object mask, tracking-loss handling."""
+
+    # A second alignment is tried from this other guess when the first fails (identity motion
+    # from the previous frame when the first was constant velocity, or the other of PoseNet /
+    # constant velocity).
+    retry_other_guess: bool = True
+    # Re-align once with the new dynamic mask when it covers more than this share of the image
+    # beyond the mask used for the first alignment.
+    realign_mask_growth: float = 0.01
+    # Sanity bounds on the frame-to-frame motion (depth units relative to the keyframe median
+    # depth, degrees); a successful alignment beyond them is treated as a failure.
+    max_frame_translation_ratio: float = 0.25
+    max_frame_rotation_deg: float = 20.0
+    # Consecutive lost frames after which the latest frame starts a new keyframe (recovery).
+    lost_frames_before_new_keyframe: int = 2
+    min_keyframe_depth_ratio: float = 0.2  # a frame needs this share of valid depth to be a keyframe
+    # A keyframe pixel that this share of the frames tracked against it see *through* is a mover
+    # in the keyframe: left out of its fusion (the keyframe's own mask only covers movers the
+    # previous view could judge; the first keyframe has none).
+    keyframe_mask_vote_fraction: float = 0.2
+    # Constant-velocity damping: the predicted motion is this fraction of the last one.
+    velocity_damping: float = 1.0
+
+    def __post_init__(self):
+        if self.lost_frames_before_new_keyframe < 1:
+            raise ValueError("TrackerConfig.lost_frames_before_new_keyframe must be >= 1")
+        if not 0 <= self.velocity_damping <= 1:
+            raise ValueError(f"TrackerConfig.velocity_damping must be in [0, 1], got {self.velocity_damping}")
+
+
+@dataclass
+class EdgeConfig:
+    """Pose-graph edges the loop adds and how their information is conditioned.
+
+    The aligner's Gauss-Newton information treats every pixel as independent, which makes it
+    ~100x overconfident (sigmas of ~10 um on 7-Scenes where the real error is mm): edges that
+    confident make the loop closures powerless, and very large values break GTSAM's Sim(3) solve.
+    So the covariance is inflated and floored: Sigma' = inflation * Sigma + diag(floor^2).
+    """
+
+    use_graph: bool = True  # False: no pose graph (keyframe poses are chained odometry)
+    covisibility_keyframes: int = 2  # also align a new keyframe against this many earlier ones
+    loop_closure: bool = True
+    information_inflation: float = 1.0
+    trans_sigma_floor_ratio: float = 0.004  # x keyframe median depth
+    rot_sigma_floor_deg: float = 0.15
+    # An edge with no alignment behind it (tracking loss, PoseNet-only): these sigmas.
+    weak_trans_sigma_ratio: float = 0.05
+    weak_rot_sigma_deg: float = 3.0
+    posenet_trans_sigma_ratio: float = 0.02  # pose="posenet": odometry edges from PoseNet alone
+    posenet_rot_sigma_deg: float = 1.0
+    # Loop-closure verification: the alignment of the new keyframe against the candidate must pass
+    # these (stricter than tracking: a wrong loop edge does more harm than a missing one).
+    loop_min_inlier_ratio: float = 0.75
+    loop_min_valid_ratio: float = 0.35
+    loop_max_translation_ratio: float = 0.5  # |t_cand_new| / median depth: "the same place"
+    # Covisibility edges are accepted with the tracking thresholds plus this overlap.
+    covisibility_min_valid_ratio: float = 0.3
+
+
+@dataclass
+class DescriptorConfig:
+    """Global descriptor for loop-closure candidates."""
+
+    # "thumbnail": network-free (vo.loop_closure.thumbnail_descriptor), works in both modes;
+    # "network": DepthNet's pooled encoder features (net mode only), centred by the mean of the
+    # first ``network_calibration_keyframes`` keyframes (pooled ReLU features are all alike).
+    kind: Literal["thumbnail", "network"] = "thumbnail"
+    network_calibration_keyframes: int = 10
+    network_similarity_threshold: float = 0.5  # replaces loop_closure.similarity_threshold for "network"
+
+
+@dataclass
+class NetModeConfig:
+    """Monocular ``--depth net``: what differs from sensor depth."""
+
+    checkpoint: str | None = None
+    device: str = "cpu"
+    threads: int | None = None  # torch threads (None: torch's default)
+    # Network depth is less view-consistent than a sensor's: a mover must disagree more.
+    ddiff_threshold: float = 0.15
+    max_geometric_median: float = 0.08  # aligner's residual gate (only used if frames have depth)
+    fusion: FusionConfig = field(
+        default_factory=lambda: FusionConfig(units="median_depth", voxel_size=0.015, depth_min=0.05, depth_max=3.0)
+    )
+
+
+@dataclass
+class OutputConfig:
+    write_mesh: bool = True
+    write_cloud: bool = True
+    plots: bool = True
+    # Final map: re-fuse every keyframe with the final optimised poses (the TSDF cannot
+    # un-integrate, and poses move after loop closures). "live" fusion (for rerun, and for an
+    # interrupted run's map) integrates keyframes ``live_delay_keyframes`` after their creation.
+    live_fusion: Literal["auto", "on", "off"] = "auto"  # auto: on when rerun logging is on
+    live_delay_keyframes: int = 5
+    fusion_every_keyframes: int = 1  # fuse every N-th keyframe
+    map_eval: bool = True  # accuracy/completion vs scene_static.ply when the sequence has one
+    map_eval_samples: int = 100_000
+    map_eval_threshold: float = 0.05  # metres
+
+
+@dataclass
+class EvalConfig:
+    """Trajectory evaluation against ground truth (``sequences.evaluation``, what ``scvo eval`` runs)."""
+
+    align: Literal["auto", "none", "se3", "sim3"] = "auto"  # auto: se3 for sensor depth, sim3 monocular
+    max_diff: float = DEFAULT_MAX_DIFF
+    rpe_delta: float = DEFAULT_RPE_DELTA
+    rpe_unit: RpeUnit = DEFAULT_RPE_UNIT
+
+    def resolved_align(self, monocular: bool) -> str:
+        if self.align == "auto":
+            return "sim3" if monocular else "se3"
+        return self.align
+
+
+@dataclass
+class VOConfig:
+    depth: DepthSource = "auto"
+    pose: PoseSource = "auto"
+    size: tuple[int, int] = (320, 256)  # processing size (W, H): the sequence is resized to it, K follows
+    use_masks: bool = True  # moving-object masks (alignment and fusion)
+    mask_residual_outliers: bool = False  # add the aligner's clustered outliers to the mask (see report)
+    fusion: bool = True
+    max_frames: int | None = None  # stop after this many frames
+    read_threads: int = 1  # background threads decoding the next frames (0: read in the loop)
+    keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    edges: EdgeConfig = field(default_factory=EdgeConfig)
+    descriptor: DescriptorConfig = field(default_factory=DescriptorConfig)
+    net: NetModeConfig = field(default_factory=NetModeConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    align: AlignerConfig = field(default_factory=AlignerConfig)
+    mask: DynamicMaskConfig = field(default_factory=DynamicMaskConfig)
+    graph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
+    loops: LoopClosureConfig = field(default_factory=LoopClosureConfig)
+    tsdf: FusionConfig = field(default_factory=FusionConfig)
+    rerun: RerunLogConfig = field(default_factory=RerunLogConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def __post_init__(self):
+        if self.depth not in ("auto", "sensor", "net"):
+            raise ValueError(f"VOConfig.depth must be 'auto', 'sensor' or 'net', got {self.depth!r}")
+        if self.pose not in ("auto", "posenet", "align", "both"):
+            raise ValueError(f"VOConfig.pose must be 'auto', 'posenet', 'align' or 'both', got {self.pose!r}")
+        w, h = (int(v) for v in self.size)
+        if w < 32 or h < 32:
+            raise ValueError(f"VOConfig.size must be at least 32x32, got {w}x{h}")
+        self.size = (w, h)
+        if self.max_frames is not None and self.max_frames < 1:
+            raise ValueError(f"VOConfig.max_frames must be >= 1, got {self.max_frames}")
+        if self.read_threads < 0:
+            raise ValueError(f"VOConfig.read_threads must be >= 0, got {self.read_threads}")
+
+    def resolve(self, has_depth: bool, where: str = "the sequence", has_network: bool = False) -> "VOConfig":
+        """A copy with "auto" depth and pose decided (see ``DepthSource``), checked for consistency.
+        ``has_network``: a predictor is given directly (instead of ``net.checkpoint``)."""
+        has_network = has_network or self.net.checkpoint is not None
+        depth = self.depth
+        if depth == "auto":
+            if has_network:
+                depth = "net"
+            elif has_depth:
+                depth = "sensor"
+            else:
+                raise ValueError(
+                    f"{where} has no depth maps: monocular mode needs --checkpoint (a scvo checkpoint), "
+                    "or give a sequence with depth for --depth sensor"
+                )
+        if depth == "sensor" and not has_depth:
+            raise ValueError(f"{where} has no depth maps: --depth sensor needs RGB-D (use --depth net with --checkpoint)")
+        pose = self.pose
+        if pose == "auto":
+            pose = "both" if depth == "net" else "align"
+        out = dataclasses.replace(self, depth=depth, pose=pose)
+        out.check(has_network)
+        return out
+
+    @property
+    def monocular(self) -> bool:
+        return self.depth == "net"
+
+    @property
+    def needs_network(self) -> bool:
+        return self.depth == "net" or self.pose in ("posenet", "both") or self.descriptor.kind == "network"
+
+    def check(self, has_network: bool = False) -> None:
+        """Consistency between sections (a ValueError naming what to change); needs a resolved config."""
+        has_network = has_network or self.net.checkpoint is not None
+        if self.depth == "auto" or self.pose == "auto":
+            raise ValueError("VOConfig: depth/pose 'auto' must be resolved first (VOConfig.resolve)")
+        if self.align.method == "open3d" and self.depth == "net":
+            raise ValueError("align.method 'open3d' needs depth for every frame: use it with depth 'sensor'")
+        if self.needs_network and not has_network:
+            what = "monocular mode (depth 'net')" if self.depth == "net" else f"pose '{self.pose}'"
+            raise ValueError(f"{what} needs --checkpoint (a scvo checkpoint with DepthNet and PoseNet)")
+
+
+def load_vo_config(path: str | os.PathLike) -> VOConfig:
+    """A YAML file (e.g. a previous run's config.yaml) -> VOConfig; unknown keys are errors."""
+    return load_config(VOConfig, path)
+
+
+def vo_config_from_dict(data: dict) -> VOConfig:
+    return config_from_dict(VOConfig, data)
+
+
+def with_overrides(cfg: VOConfig, overrides: dict) -> VOConfig:
+    """Dotted-key overrides, e.g. {"keyframes.max_rotation_deg": 5}."""
+    return apply_overrides(cfg, overrides) if overrides else dataclasses.replace(cfg)

@@ -1,0 +1,232 @@
+"""Frame-to-keyframe tracking: initial guesses, alignment, moving-object mask, tracking-loss checks.
+
+Per frame, ``Tracker.track`` returns the current frame's pose relative to the current keyframe,
+``T_kf_cur`` (maps current-frame points into the keyframe), and a status:
+
+- guesses: constant velocity (the last frame-to-frame motion applied again), PoseNet's
+  ``T_prev_cur`` when a predictor gave one, and "no motion" (the previous frame's pose). The pose
+  mode orders them: ``align`` = constant velocity, then no motion; ``both`` = PoseNet, then
+  constant velocity; ``posenet`` = PoseNet alone, no alignment.
+- alignment against the keyframe (prepared once per keyframe) from the first guess, excluding the
+  previous frame's mover mask (movers move little between frames; the mask is dilated); the next
+  guess is tried when it fails or when the motion it implies is implausible (``TrackerConfig``
+  bounds on frame-to-frame motion).
+- moving-object mask at the result (sensor depth: warped keyframe depth vs the frame's depth,
+  ``vo.dynamic_mask``); if it grew beyond the mask used, the frame is aligned once more with it.
+- when every guess fails the frame is *lost*: its pose is the first guess (PoseNet or constant
+  velocity), never NaN; the pipeline counts it and, after ``lost_frames_before_new_keyframe``
+  consecutive losses, starts a new keyframe from the latest frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vo.align import AlignResult, make_aligner
+from vo.align.result import invert_se3, pose_error
+from vo.config import VOConfig
+from vo.dynamic_mask import DynamicMaskConfig, DynamicMasks, dynamic_mask
+
+
+@dataclass
+class TrackOutcome:
+    T_kf_cur: np.ndarray  # (4, 4) float64, always finite
+    status: str  # "ok" | "lost" | "posenet" (pose mode posenet: no alignment to judge it)
+    guess: str  # the guess the accepted pose started from ("constant_velocity", "posenet", "no_motion")
+    result: AlignResult | None  # the accepted alignment (the last failed one when lost; None for posenet)
+    attempts: int  # alignments run
+    masks: DynamicMasks | None = None
+    mask_cur: np.ndarray | None = None  # movers in the current frame (what the frame's fusion leaves out)
+    realigned: bool = False
+
+    @property
+    def lost(self) -> bool:
+        return self.status == "lost"
+
+
+class Tracker:
+    """Holds the current keyframe's aligner and the motion state (previous frame relative to it)."""
+
+    def __init__(self, cfg: VOConfig, mask_cfg: DynamicMaskConfig | None = None):
+        self.cfg = cfg
+        self.mask_cfg = mask_cfg or cfg.mask
+        self.aligner = make_aligner(cfg.align)
+        self.kf_depth: np.ndarray | None = None
+        self.K: np.ndarray | None = None
+        self.median_depth = 1.0
+        self.T_kf_prev = np.eye(4)  # previous frame in the keyframe
+        self.T_prev_cur_velocity = np.eye(4)  # last frame-to-frame motion
+        self.prev_mask: np.ndarray | None = None
+        self.consecutive_lost = 0
+        # Movers in the keyframe, voted by the frames tracked against it (``masks.kf``): a pixel
+        # that later frames see *through* was a mover when the keyframe was taken.
+        self.kf_votes: np.ndarray | None = None
+        self.kf_checks = 0
+
+    # --- keyframes ------------------------------------------------------------------------------
+
+    def set_keyframe(
+        self,
+        image: np.ndarray,
+        depth: np.ndarray,
+        K: np.ndarray,
+        median_depth: float,
+        exclude_mask: np.ndarray | None = None,
+        T_newkf_prev: np.ndarray | None = None,
+        aligner=None,
+    ) -> None:
+        """Track against a new keyframe from now on. ``T_newkf_prev``: the previous frame's pose in
+        the new keyframe (identity when the new keyframe *is* the previous frame, the usual case).
+        ``aligner``: one already prepared for this keyframe (else it is prepared here)."""
+        if aligner is None:
+            aligner = make_aligner(self.cfg.align)
+            aligner.set_keyframe(image, depth, K, exclude_mask)
+        self.aligner = aligner
+        self.kf_depth = depth
+        self.K = np.asarray(K, dtype=np.float64)
+        self.median_depth = float(median_depth)
+        self.T_kf_prev = np.eye(4) if T_newkf_prev is None else np.asarray(T_newkf_prev, dtype=np.float64)
+        self.kf_votes = None
+        self.kf_checks = 0
+
+    def keyframe_mover_votes(self) -> np.ndarray | None:
+        """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the
+        frames whose mask was computed against it (None when none was)."""
+        if self.kf_votes is None or self.kf_checks == 0:
+            return None
+        need = max(1.0, self.cfg.tracker.keyframe_mask_vote_fraction * self.kf_checks)
+        return self.kf_votes >= need
+
+    # --- per frame ------------------------------------------------------------------------------
+
+    def guesses(self, T_prev_cur_posenet: np.ndarray | None) -> list[tuple[str, np.ndarray]]:
+        """(name, T_kf_cur_init) in the order the pose mode tries them."""
+        damp = self.cfg.tracker.velocity_damping
+        vel = self.T_prev_cur_velocity
+        if damp < 1.0:
+            vel = _scale_motion(vel, damp)
+        cv = ("constant_velocity", self.T_kf_prev @ vel)
+        still = ("no_motion", self.T_kf_prev.copy())
+        mode = self.cfg.pose
+        if mode == "align" or T_prev_cur_posenet is None:
+            return [cv, still]
+        pn = ("posenet", self.T_kf_prev @ np.asarray(T_prev_cur_posenet, dtype=np.float64))
+        if mode == "posenet":
+            return [pn]
+        return [pn, cv]
+
+    def _plausible(self, T_kf_cur: np.ndarray) -> bool:
+        T_prev_cur = invert_se3(self.T_kf_prev) @ T_kf_cur
+        dt, dr = pose_error(T_prev_cur, np.eye(4))
+        c = self.cfg.tracker
+        return dt <= c.max_frame_translation_ratio * self.median_depth and dr <= c.max_frame_rotation_deg
+
+    def _mask(self, result: AlignResult, depth: np.ndarray | None) -> DynamicMasks | None:
+        if not self.cfg.use_masks or depth is None or self.kf_depth is None:
+            return None
+        use_outliers = self.cfg.mask_residual_outliers and result.outlier_mask is not None
+        return dynamic_mask(
+            self.kf_depth,
+            result.T_cur_kf,
+            self.K,
+            depth,
+            self.mask_cfg,
+            outlier_mask_kf=result.outlier_mask if use_outliers else None,
+            inlier_mask_kf=result.inlier_mask if use_outliers else None,
+        )
+
+    def track(
+        self, image: np.ndarray, depth: np.ndarray | None, T_prev_cur_posenet: np.ndarray | None = None, timer=None
+    ) -> TrackOutcome:
+        """Pose of the current frame relative to the keyframe; updates the motion state."""
+        guesses = self.guesses(T_prev_cur_posenet)
+        if self.cfg.pose == "posenet" and T_prev_cur_posenet is not None:
+            outcome = TrackOutcome(guesses[0][1], "posenet", "posenet", None, 0)
+            self._advance(outcome)
+            return outcome
+        tries = guesses if self.cfg.tracker.retry_other_guess else guesses[:1]
+        accepted: TrackOutcome | None = None
+        last: AlignResult | None = None
+        attempts = 0
+        for name, T_init in tries:
+            with _maybe(timer, "align"):
+                r = self.aligner.align(image, depth, T_init, exclude_mask=self.prev_mask)
+            attempts += 1
+            last = r
+            if r.success and self._plausible(r.T_kf_cur):
+                accepted = TrackOutcome(r.T_kf_cur, "ok", name, r, attempts)
+                break
+        if accepted is None:
+            name, T_init = guesses[0]
+            outcome = TrackOutcome(T_init.copy(), "lost", name, last, attempts)
+            self.consecutive_lost += 1
+            self._advance(outcome)
+            return outcome
+
+        self.consecutive_lost = 0
+        with _maybe(timer, "mask"):
+            masks = self._mask(accepted.result, depth)
+        if masks is not None:
+            if self.kf_votes is None:
+                self.kf_votes = np.zeros(masks.kf.shape, np.uint16)
+            self.kf_votes += masks.kf
+            self.kf_checks += 1
+            accepted.masks = masks
+            accepted.mask_cur = masks.cur
+            used = self.prev_mask if self.prev_mask is not None else np.zeros_like(masks.cur)
+            growth = float((masks.cur & ~used).mean())
+            if growth > self.cfg.tracker.realign_mask_growth:
+                with _maybe(timer, "align"):
+                    r2 = self.aligner.align(image, depth, accepted.T_kf_cur, exclude_mask=masks.cur)
+                accepted.attempts += 1
+                if r2.success and self._plausible(r2.T_kf_cur):
+                    accepted.T_kf_cur, accepted.result, accepted.realigned = r2.T_kf_cur, r2, True
+        self._advance(accepted)
+        return accepted
+
+    def _advance(self, outcome: TrackOutcome) -> None:
+        # Re-project onto SE(3): constant-velocity guesses multiply poses frame after frame, and
+        # float rounding in R would otherwise roughly double each frame (1e-5 after ~40 frames).
+        outcome.T_kf_cur = orthonormalized(outcome.T_kf_cur)
+        T_prev_cur = invert_se3(self.T_kf_prev) @ outcome.T_kf_cur
+        if outcome.status != "lost":
+            self.T_prev_cur_velocity = T_prev_cur
+        self.T_kf_prev = outcome.T_kf_cur
+        self.prev_mask = outcome.mask_cur
+
+
+def orthonormalized(T: np.ndarray) -> np.ndarray:
+    """T with its rotation block replaced by the nearest rotation (SVD)."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = np.array(T, dtype=np.float64, copy=True)
+    R = U @ Vt
+    if np.linalg.det(R) < 0:  # a reflection: flip the weakest axis
+        U[:, -1] *= -1
+        R = U @ Vt
+    out[:3, :3] = R
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
+def _scale_motion(T: np.ndarray, f: float) -> np.ndarray:
+    """The motion f x T along the geodesic (f in [0, 1])."""
+    from scipy.spatial.transform import Rotation
+
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(f * Rotation.from_matrix(T[:3, :3]).as_rotvec()).as_matrix()
+    out[:3, 3] = f * T[:3, 3]
+    return out
+
+
+class _Null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def _maybe(timer, name: str):
+    return timer.stage(name) if timer is not None else _Null()
