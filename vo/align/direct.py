@@ -379,10 +379,17 @@ def evaluate_residuals(
     return Residuals(valid, m_photo, r_photo, J_photo, m_geo, r_geo, J_geo)
 
 
+def _abs_median(r: np.ndarray) -> float:
+    """Median of |r| by one partition (np.median's overhead is a tenth of an alignment here)."""
+    a = np.abs(r)
+    k = len(a) // 2
+    return float(np.partition(a, k)[k])
+
+
 def _robust_scale(r: np.ndarray, floor: float) -> float:
     if len(r) == 0:
         return floor
-    return max(1.4826 * float(np.median(np.abs(r))), floor)
+    return max(1.4826 * _abs_median(r), floor)
 
 
 def _weights(x: np.ndarray, cfg: AlignConfig) -> np.ndarray:
@@ -621,8 +628,8 @@ def align_prepared(
     lo, hi = cfg.brightness_gain_range
     if dt > cfg.max_translation_change or dr > cfg.max_rotation_change_deg or not (lo <= ab[0] <= hi):
         return fail("diverged", **stats)
-    if (res.m_photo.any() and float(np.median(np.abs(res.r_photo[res.m_photo]))) > cfg.max_photometric_median) or (
-        res.m_geo.any() and float(np.median(np.abs(res.r_geo[res.m_geo]))) > cfg.max_geometric_median
+    if (res.m_photo.any() and _abs_median(res.r_photo[res.m_photo]) > cfg.max_photometric_median) or (
+        res.m_geo.any() and _abs_median(res.r_geo[res.m_geo]) > cfg.max_geometric_median
     ):
         return fail("high_residual", **stats)
     if inlier_ratio < cfg.min_inlier_ratio:
