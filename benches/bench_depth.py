@@ -12,7 +12,8 @@ compile (torch.compile of fused_cl; opt-in, ~40 s of compilation per shape), and
 Each (network, variant) runs in a fresh subprocess with ``torch.set_num_threads(threads)`` (ORT:
 intra_op_num_threads); shapes run from the smallest to the largest input, so the process's max RSS
 after a shape (``resource.getrusage``) is that shape's peak. Latency: median over ``--runs`` timed
-calls after ``--warmup`` calls, reported per frame (batch latency / batch). Random init weights:
+calls after ``--warmup`` calls (and the minimum, the figure least disturbed by other processes),
+reported per frame (batch latency / batch). Random init weights:
 speed does not depend on the values. On a shared machine the figures are noisy: rerun and compare
 ratios measured in the same run.
 """
@@ -37,7 +38,7 @@ def _rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
-def _median_ms(fn, warmup: int, runs: int) -> float:
+def _median_min_ms(fn, warmup: int, runs: int) -> tuple[float, float]:
     for _ in range(warmup):
         fn()
     times = []
@@ -46,7 +47,7 @@ def _median_ms(fn, warmup: int, runs: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     times.sort()
-    return 1000.0 * times[len(times) // 2]
+    return 1000.0 * times[len(times) // 2], 1000.0 * times[0]
 
 
 def worker(net_name: str, variant: str, shapes: list, threads: int, warmup: int, runs: int) -> None:
@@ -119,10 +120,11 @@ def worker(net_name: str, variant: str, shapes: list, threads: int, warmup: int,
         t0 = time.perf_counter()
         call()  # first call (compile / ORT session warm-up) timed separately
         first_s = time.perf_counter() - t0
-        ms = _median_ms(call, warmup, runs)
+        ms, ms_min = _median_min_ms(call, warmup, runs)
         print(json.dumps({
             "net": net_name, "variant": variant, "w": w, "h": h, "batch": batch,
-            "ms_per_frame": ms / batch, "ms_per_batch": ms, "first_call_s": first_s,
+            "ms_per_frame": ms / batch, "ms_per_batch": ms, "min_ms_per_frame": ms_min / batch,
+            "first_call_s": first_s,
             "peak_rss_mib": _rss_mib(), "base_rss_mib": base_rss,
         }), flush=True)
 
@@ -178,13 +180,14 @@ def main() -> int:
 
     print(f"\nper-frame latency, median of {args.runs} runs, {args.threads} threads (ratio = eager / variant; >1 is faster)")
     eager = {(r["net"], r["w"], r["h"], r["batch"]): r["ms_per_frame"] for r in rows if r["variant"] == "eager"}
-    print(f"{'net':5} {'size':>8} {'batch':>5} {'variant':>13} {'ms/frame':>9} {'x eager':>8} {'peak RSS MiB':>12} {'1st call s':>10}")
+    print(f"{'net':5} {'size':>8} {'batch':>5} {'variant':>13} {'ms/frame':>9} {'x eager':>8} {'min ms':>7} "
+          f"{'peak RSS MiB':>12} {'1st call s':>10}")
     for r in sorted(rows, key=lambda r: (r["net"], r["w"] * r["h"], r["batch"], VARIANTS.index(r["variant"]))):
         key = (r["net"], r["w"], r["h"], r["batch"])
         ratio = eager.get(key, float("nan")) / r["ms_per_frame"]
         size = f"{r['w']}x{r['h']}"
         print(f"{r['net']:5} {size:>8} {r['batch']:>5} {r['variant']:>13} {r['ms_per_frame']:9.1f} {ratio:8.2f} "
-              f"{r['peak_rss_mib']:12.0f} {r['first_call_s']:10.2f}")
+              f"{r['min_ms_per_frame']:7.1f} {r['peak_rss_mib']:12.0f} {r['first_call_s']:10.2f}")
 
     print("\nDepthNet + PoseNet per frame at 320x256 (target < 60 ms on 2 cores):")
     for batch in batches:
@@ -193,7 +196,9 @@ def main() -> int:
             p = [r for r in rows if (r["net"], r["variant"], r["w"], r["h"], r["batch"]) == ("pose", variant, 320, 256, batch)]
             if d and p:
                 total = d[0]["ms_per_frame"] + p[0]["ms_per_frame"]
-                print(f"  batch {batch} {variant:>13}: {total:6.1f} ms  ({'meets' if total < 60 else 'misses'} target)")
+                best = d[0]["min_ms_per_frame"] + p[0]["min_ms_per_frame"]
+                print(f"  batch {batch} {variant:>13}: median {total:6.1f} ms, min {best:6.1f} ms "
+                      f"({'meets' if total < 60 else 'misses'} the target at the median)")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

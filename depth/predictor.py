@@ -15,6 +15,7 @@ differently) but the network sees a distorted image, so train at the aspect you 
 from __future__ import annotations
 
 import contextlib
+import copy
 import os
 from dataclasses import dataclass
 from typing import Sequence
@@ -69,7 +70,8 @@ class DepthPredictor:
     with conv+BN fused and channels-last layout (same outputs to 1e-5; measured faster on CPU, see
     benches/bench_depth.py). ``precision``: 'float32' (default, exact), or 'bfloat16' / 'float16'
     autocast (faster on CPUs with AMX/AVX512-BF16 and on GPUs; depth differs by ~0.3 % on average).
-    ``batch_size`` bounds how many frames go through the network at once.
+    ``batch_size`` bounds how many frames go through the network at once. The predictor runs its
+    own copies of the networks: the caller's modules keep their mode and device.
     """
 
     def __init__(
@@ -118,9 +120,8 @@ class DepthPredictor:
     # --- setup --------------------------------------------------------------------------------
 
     def _prepare(self, net: torch.nn.Module) -> torch.nn.Module:
-        net = net.eval()
-        if self.optimize:
-            net = optimize_for_inference(net)  # a copy; the caller's model is untouched
+        # always a copy: the caller's model keeps its mode (train/eval) and device
+        net = optimize_for_inference(net) if self.optimize else copy.deepcopy(net).eval()
         return net.to(self.device)
 
     def _autocast(self):

@@ -153,6 +153,14 @@ def test_loads_from_a_checkpoint_path_and_sets_threads(tmp_path, nets):
     assert p.predict_depth(_frames(1))[0].shape == (1, 100, 150)
 
 
+@pytest.mark.parametrize("optimize", [True, False])
+def test_callers_networks_are_left_alone(optimize):
+    depth_net, pose_net = DepthNet(CFG).train(), PoseNet(CFG).train()
+    DepthPredictor((depth_net, pose_net), device="cpu", optimize=optimize).predict_depth(_frames(1))
+    assert depth_net.training and pose_net.training
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in depth_net.modules()) == 20
+
+
 def test_depth_only_predictor_has_no_pose(nets):
     p = DepthPredictor(nets[0], device="cpu")
     with pytest.raises(ValueError, match="no PoseNet"):
