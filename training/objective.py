@@ -179,7 +179,7 @@ def _full_res(d: torch.Tensor, h: int, w: int) -> torch.Tensor:
 
 def _sub_generators(generator: torch.Generator | None, device) -> tuple[torch.Generator, torch.Generator]:
     """One stream per sampler, so switching one term off never changes another term's samples."""
-    seeds = torch.randint(0, 2**62, (2,), generator=generator).tolist()
+    seeds = torch.randint(0, 2**62, (2,), generator=generator, device=None if generator is None else generator.device).tolist()
     return tuple(torch.Generator(device=device).manual_seed(s) for s in seeds)
 
 

@@ -103,11 +103,13 @@ def test_edge_guided_pairs_sit_on_the_edge_and_straddle_it(angle):
 
 def test_edge_anchors_follow_strong_gradients_and_flat_images_are_marked_invalid():
     img, s = _step_image(0.0)
-    mag, unit = image_edges(img)
-    assert mag.shape == (1, 1, 40, 48) and unit.shape == (1, 2, 40, 48)
+    mag, grad = image_edges(img)
+    assert mag.shape == (1, 1, 40, 48) and grad.shape == (1, 2, 40, 48)
     strong = mag[0, 0] >= 0.1 * mag.max()
     assert (s[strong].abs() < 1.5).all()  # only pixels next to the edge count as edges
-    torch.testing.assert_close(unit[0, :, 20, 23], torch.tensor([1.0, 0.0]))  # d/du > 0: dark to bright
+    torch.testing.assert_close(grad[0, :, 20, 23], torch.tensor([0.5, 0.0]))  # d/du > 0: dark to bright
+    img_v, _ = _step_image(90.0)  # bright below: d/dv > 0 (v grows downwards)
+    assert image_edges(img_v)[1][0, 1, 20, 24] > 0 and image_edges(img_v)[1][0, 0, 20, 24] == 0
     flat = torch.full((2, 3, 10, 10), 0.5)
     flat[1, :, :, 5:] = 1.0
     pairs = edge_guided_pairs(flat, num_anchors=10, generator=torch.Generator().manual_seed(0))

@@ -33,5 +33,11 @@ def min_reprojection(errors: torch.Tensor, candidate: torch.Tensor) -> Selection
             f"expected errors and candidate masks (R, B, 1, H, W), got {tuple(errors.shape)} and "
             f"{tuple(candidate.shape)}"
         )
-    masked = torch.where(candidate, errors.detach(), torch.full_like(errors, float("inf")))
-    return Selection(masked.argmin(0), candidate.any(0))
+    masked = torch.where(candidate, errors.detach(), float("inf"))
+    # running minimum over the few references: much faster on CPU than argmin over a leading dim of 2-4
+    best, index = masked[0], torch.zeros(masked.shape[1:], dtype=torch.long, device=errors.device)
+    for r in range(1, masked.shape[0]):
+        better = masked[r] < best
+        best = torch.where(better, masked[r], best)
+        index = torch.where(better, r, index)
+    return Selection(index, candidate.any(0))

@@ -39,5 +39,5 @@ def normal_matching_loss(
     diff = (normals - pseudo_normals).abs()
     if valid is None:
         return diff.mean()
-    diff = torch.where(valid, diff, torch.zeros_like(diff))  # where, not *: NaN * 0 is NaN
+    diff = torch.where(valid, diff, 0.0)  # where, not *: NaN * 0 is NaN
     return diff.sum() / (3 * valid.sum()).clamp(min=1).to(diff.dtype)

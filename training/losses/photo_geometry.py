@@ -51,8 +51,10 @@ class ImageStack:
 
     def blocks(self, x: torch.Tensor, order: list[int]) -> torch.Tensor:
         """Rearrange ((R+1)B, ...) image-ordered data into direction order (2R*B, ...)."""
-        b = self.batch
-        return torch.cat([x[i * b : (i + 1) * b] for i in order], 0)  # cat of views: faster than fancy indexing
+        # index_select: one gather forward and one index_add backward (a cat of slices would
+        # allocate and fill a full-size zero gradient per slice)
+        rows = torch.tensor(order, device=x.device)[:, None] * self.batch + torch.arange(self.batch, device=x.device)
+        return x.index_select(0, rows.flatten())
 
     @property
     def a_order(self) -> list[int]:  # direction d < R: target -> ref d; d >= R: ref (d - R) -> target
@@ -155,7 +157,7 @@ def photo_geometry_losses(
     with torch.no_grad():
         seen = inside[fwd].to(d_diff.dtype)
         n_seen = seen.sum(0)
-        m_s = torch.where(n_seen > 0, (seen * (1 - d_diff[fwd])).sum(0) / n_seen.clamp(min=1), torch.ones_like(n_seen))
+        m_s = torch.where(n_seen > 0, (seen * (1 - d_diff[fwd])).sum(0) / n_seen.clamp(min=1), 1.0)
         n_fwd = e_f.shape[0]
         kept_f = keep[:n_fwd]
         n_kept = kept_f.sum(0)

@@ -52,7 +52,7 @@ def confident_ranking_loss(
     label = ranking_labels(pseudo0, pseudo1, tau)
     use = _pair_valid(pseudo0, pseudo1, valid) & (label != 0)
     phi = F.softplus(-label * (pred0 - pred1))  # = log(1 + exp(.)), without overflow
-    phi = torch.where(use, phi, torch.zeros_like(phi))
+    phi = torch.where(use, phi, 0.0)
     return phi.sum() / use.sum().clamp(min=1).to(phi.dtype)
 
 
@@ -70,5 +70,5 @@ def old_ranking_loss(
     use = _pair_valid(pseudo0, pseudo1, valid)
     diff = pred0 - pred1
     phi = torch.where(label != 0, F.softplus(-label * diff), diff * diff)
-    phi = torch.where(use, phi, torch.zeros_like(phi))
+    phi = torch.where(use, phi, 0.0)
     return phi.sum() / use.sum().clamp(min=1).to(phi.dtype)

@@ -24,5 +24,5 @@ def relative_normal_loss(
     use = torch.ones_like(dot, dtype=torch.bool) if pairs.valid is None else pairs.valid
     if valid is not None:
         use = use & gather_pixels(valid, pairs.idx0)[:, 0] & gather_pixels(valid, pairs.idx1)[:, 0]
-    err = torch.where(use, (dot - dot_star).abs(), torch.zeros_like(dot))
+    err = torch.where(use, (dot - dot_star).abs(), 0.0)
     return err.sum() / use.sum().clamp(min=1).to(err.dtype)

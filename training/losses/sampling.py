@@ -94,14 +94,12 @@ def _sobel_kernels(dtype, device) -> torch.Tensor:
 
 
 def image_edges(img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sobel gradient magnitude (B, 1, H, W) and unit gradient direction (B, 2, H, W) as (du, dv) of
-    the channel-mean image; the direction is (1, 0) where the gradient vanishes."""
+    """Sobel gradient magnitude (B, 1, H, W) and gradient (B, 2, H, W) = (d/du, d/dv) of the
+    channel-mean image (normalised kernels: a unit step gives magnitude 0.5 next to it)."""
     # a plain conv2d: kornia.filters.spatial_gradient gives the same values but measured ~15x slower here
     grey = F.pad(img.mean(1, keepdim=True), (1, 1, 1, 1), mode="replicate")
     grad = F.conv2d(grey, _sobel_kernels(img.dtype, img.device))  # (B, 2, H, W): d/du, d/dv
-    mag = grad.norm(dim=1, keepdim=True)
-    unit = torch.where(mag > 1e-12, grad / mag.clamp(min=1e-12), torch.tensor([1.0, 0.0], dtype=img.dtype, device=img.device).view(1, 2, 1, 1))
-    return mag, unit
+    return (grad * grad).sum(1, keepdim=True).sqrt(), grad
 
 
 def edge_guided_pairs(
@@ -113,20 +111,23 @@ def edge_guided_pairs(
     generator: torch.Generator | None = None,
     edges: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> PointPairs:
-    """3 * num_anchors pairs per image around image edges (see the module docstring).
+    """3 * num_anchors pairs per image around image edges (see the module docstring); ``edges`` is
+    ``image_edges(img)`` when already computed.
 
     An image with no edge at all (flat) gets its pairs marked invalid rather than an error.
     """
     if not 1 <= min_distance <= max_distance:
         raise ValueError(f"need 1 <= min_distance <= max_distance, got {min_distance}, {max_distance}")
     b, _, h, w = img.shape
-    mag, unit = image_edges(img) if edges is None else edges
+    mag, grad = image_edges(img) if edges is None else edges
     mag = mag.detach().reshape(b, -1)
     is_edge = (mag >= edge_threshold * mag.amax(1, keepdim=True)) & (mag > 1e-6)
     has_edge = is_edge.any(1, keepdim=True)
     weights = torch.where(has_edge, is_edge, torch.ones_like(is_edge)).to(img.dtype)
     anchor = torch.multinomial(weights, num_anchors, replacement=True, generator=generator)  # (B, N)
-    direction = unit.detach().reshape(b, 2, -1).gather(2, anchor.unsqueeze(1).expand(b, 2, num_anchors))
+    # the unit gradient direction, only at the anchors (they are on edges, so it is well defined)
+    direction = grad.detach().reshape(b, 2, -1).gather(2, anchor.unsqueeze(1).expand(b, 2, num_anchors))
+    direction = direction * torch.rsqrt((direction * direction).sum(1, keepdim=True).clamp(min=1e-24))
     dist = torch.randint(min_distance, max_distance + 1, (b, 4, num_anchors), generator=generator, device=img.device)
     d_neg, d_pos = dist[:, :2], dist[:, 2:]
     # signed offsets along the direction: a (far -), b (near -), c (near +), d (far +)
