@@ -89,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = config_from_args(args)
     options = sequence_options(args)
+    options.setdefault("load_depth", False)  # a teacher sees RGB only; depth decoding would be wasted time
     seqs = [open_sequence(p, **options) for p in args.sequences]  # every path checked before the long part
     teacher = make_teacher(cfg)
     for seq in seqs:

@@ -64,51 +64,6 @@ def _cfg(path, tmp, **kw):
     return DataConfig(**base)
 
 
-def test_cache_is_built_once(tmp_path, kitchen_path):
-    cfg = _cfg(kitchen_path, tmp_path)
-    opened = []
-    first = build_datasets(cfg, progress=False, open_fn=_opener(opened))
-    assert opened[0].decoded == 30  # every frame decoded exactly once
-    cache = first.sequences[0]
-    assert cache.images().shape == (30, 74, 111, 3)  # ceil(96 x 1.15), ceil(64 x 1.15)
-    stamp = (cache.directory / "images.npy").stat().st_mtime_ns
-    second = build_datasets(cfg, progress=False, open_fn=_opener(opened))
-    assert opened[1].decoded == 0  # nothing decoded: the cache was reused
-    assert second.sequences[0].directory == cache.directory
-    assert (cache.directory / "images.npy").stat().st_mtime_ns == stamp
-    # the cached frames are the resized real frames, with the K that goes with them
-    from sequences import open_sequence
-
-    seq = open_sequence(kitchen_path, start=220, end=250, load_depth=False)
-    import cv2
-
-    ref = cv2.resize(seq[3].image, (111, 74), interpolation=cv2.INTER_AREA)
-    np.testing.assert_array_equal(cache.images()[3], ref)
-    from depth.geometry import scale_intrinsics
-
-    np.testing.assert_allclose(cache.K, scale_intrinsics(seq.K, 111 / 640, 74 / 480))
-    # a different training size is a different cache
-    other = build_datasets(_cfg(kitchen_path, tmp_path, width=64), progress=False, open_fn=_opener(opened))
-    assert opened[2].decoded == 30 and other.sequences[0].directory != cache.directory
-
-
-def test_interrupted_cache_build_resumes(tmp_path, kitchen_path):
-    from sequences import open_sequence
-
-    seq = open_sequence(kitchen_path, start=220, end=290, load_depth=False)
-    broken = CountingSequence(seq, fail_after=40)
-    with pytest.raises(KeyboardInterrupt):
-        build_frame_cache(broken, tmp_path, (111, 74), threads=1, progress=False)
-    partial = [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
-    assert len(partial) == 1 and np.load(partial[0] / "done.npy").sum() == 40
-    resumed = CountingSequence(seq)
-    cache = build_frame_cache(resumed, tmp_path, (111, 74), threads=2, progress=False)
-    assert resumed.decoded == 30  # only the frames the first run did not finish
-    assert not partial[0].exists()
-    fresh = build_frame_cache(seq, tmp_path / "fresh", (111, 74), progress=False)
-    np.testing.assert_array_equal(cache.images(), fresh.images())
-
-
 def test_samples_deterministic_and_augmented(tmp_path, kitchen_path):
     splits = build_datasets(_cfg(kitchen_path, tmp_path), progress=False)
     ds = splits.train

@@ -47,8 +47,9 @@ def _photometric_error(sample, K=None, T=None):
     return float(torch.stack(errs).mean())
 
 
-def test_augmented_samples_are_geometrically_consistent(synth_seq, tmp_path):
-    ds = build_datasets(_cfg(synth_seq, tmp_path), progress=False).train
+@pytest.mark.parametrize("resize", ["stretch", "crop"])
+def test_augmented_samples_are_geometrically_consistent(synth_seq, tmp_path, resize):
+    ds = build_datasets(_cfg(synth_seq, tmp_path, resize=resize), progress=False).train
     assert bool(ds[0]["has_pose_gt"]) and bool(ds[0]["has_depth_gt"]) and bool(ds[0]["has_mask"])
     flips = 0
     mirror = torch.diag(torch.tensor([-1.0, 1, 1, 1]))
@@ -69,8 +70,9 @@ def test_augmented_samples_are_geometrically_consistent(synth_seq, tmp_path):
     assert 0 < flips < len(ds)  # both kinds were checked
 
 
-def test_synthetic_pseudo_depth_is_aligned_and_not_jittered(synth_seq, tmp_path):
-    cfg = _cfg(synth_seq, tmp_path)
+@pytest.mark.parametrize("resize", ["stretch", "crop"])
+def test_synthetic_pseudo_depth_is_aligned_and_not_jittered(synth_seq, tmp_path, resize):
+    cfg = _cfg(synth_seq, tmp_path, resize=resize)
     splits = build_datasets(cfg, require_pseudo_depth=True, progress=False)
     ds = splits.train
     assert ds.with_pseudo_depth

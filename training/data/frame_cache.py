@@ -252,27 +252,35 @@ class CachedSequence:
         from training.data.motion import sequence_motion
 
         p = self.directory / f"motion-{measure}-k{frame_skip}-w{analysis_width}-{train_size[0]}x{train_size[1]}.npy"
-        if p.is_file():
-            return np.load(p)
-        m = sequence_motion(self.images(), frame_skip, measure, analysis_width, train_size, progress=progress,
-                            desc=f"motion {self.name}")
-        _atomic_npy(p, m)
-        return m
+        if not p.is_file():
+            with _locked(self.directory / ".derived.lock"):  # DDP ranks: one computes, the others wait
+                if not p.is_file():
+                    m = sequence_motion(self.images(), frame_skip, measure, analysis_width, train_size,
+                                        progress=progress, desc=f"motion {self.name}")
+                    _atomic_npy(p, m)
+        return np.load(p)
 
     def pseudo_depth_array(self, pcache, progress: bool = True) -> str:
         """Map every frame's cached pseudo-depth into this cache's frame (once); returns the array's
-        name for ``array()``. All frames must have pseudo-depth (else PseudoDepthMissing)."""
-        from tqdm import tqdm
-
+        name for ``array()``. All frames must have pseudo-depth (else PseudoDepthMissing). The name
+        hashes the pseudo-depth cache's manifest and files, so a recomputed cache is mapped again."""
         pcache.require(self.frame_ids)
         manifest = pcache.read_manifest()
-        (sw, sh), K_store = pcache.storage_geometry()
         entries = sorted((e.name, e.stat().st_mtime_ns, e.stat().st_size) for e in os.scandir(pcache.directory) if e.name.endswith(".npy"))
         key = hashlib.sha1(json.dumps([str(pcache.directory.resolve()), manifest, entries], sort_keys=True).encode()).hexdigest()[:12]
         name = f"pseudo-{_safe(pcache.teacher_name)}-{key}.npy"
         p = self.directory / name
-        if p.is_file():
-            return name
+        if not p.is_file():
+            with _locked(self.directory / ".derived.lock"):
+                if not p.is_file():
+                    self._map_pseudo_depth(pcache, p, progress)
+        return name
+
+    def _map_pseudo_depth(self, pcache, p: Path, progress: bool) -> None:
+        from tqdm import tqdm
+
+        (sw, sh), K_store = pcache.storage_geometry()
+        name = p.name
         w, h = self.size
         tmp = self.directory / f".{name}.{os.getpid()}.partial"
         out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float16, shape=(len(self), h, w))
@@ -284,7 +292,6 @@ class CachedSequence:
         out.flush()
         del out
         os.replace(tmp, p)
-        return name
 
 
 def _frame_to_cache(seq, i: int, box, size, has_depth: bool, has_masks: bool):

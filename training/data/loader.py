@@ -92,6 +92,8 @@ _PRELOAD = ["torch", "cv2", "numpy", "training.data.dataset"]
 def _worker_context(start_method: str):
     import multiprocessing
 
+    if start_method not in multiprocessing.get_all_start_methods():
+        start_method = "spawn"  # Windows has neither fork nor forkserver
     ctx = multiprocessing.get_context(start_method)
     if start_method == "forkserver":
         ctx.set_forkserver_preload(_PRELOAD)
