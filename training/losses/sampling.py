@@ -129,9 +129,13 @@ def edge_guided_pairs(
     direction = grad.detach().reshape(b, 2, -1).gather(2, anchor.unsqueeze(1).expand(b, 2, num_anchors))
     direction = direction * torch.rsqrt((direction * direction).sum(1, keepdim=True).clamp(min=1e-24))
     dist = torch.randint(min_distance, max_distance + 1, (b, 4, num_anchors), generator=generator, device=img.device)
-    d_neg, d_pos = dist[:, :2], dist[:, 2:]
+    dist = dist.to(img.dtype)
     # signed offsets along the direction: a (far -), b (near -), c (near +), d (far +)
-    offsets = torch.stack([-d_neg.amax(1), -d_neg.amin(1), d_pos.amin(1), d_pos.amax(1)], 1).to(img.dtype)
+    # (minimum/maximum of two slices: amin over a dim of 2 is ~100x slower on CPU)
+    offsets = torch.stack([
+        -torch.maximum(dist[:, 0], dist[:, 1]), -torch.minimum(dist[:, 0], dist[:, 1]),
+        torch.minimum(dist[:, 2], dist[:, 3]), torch.maximum(dist[:, 2], dist[:, 3]),
+    ], 1)
     u0 = (anchor % w).to(img.dtype).unsqueeze(1)
     v0 = torch.div(anchor, w, rounding_mode="floor").to(img.dtype).unsqueeze(1)
     u = torch.round(u0 + offsets * direction[:, 0:1]).clamp(0, w - 1).long()
