@@ -1,5 +1,5 @@
-"""SnippetDataset on real frames: decoded once into a resumable cache, deterministic augmentation,
-the static filter and splits applied, a DataLoader with two workers, mixed sequences collating."""
+"""SnippetDataset on real frames: deterministic augmentation with the K it implies, the static
+filter and splits applied, a DataLoader with two workers, mixed sequences collating."""
 
 import numpy as np
 import pytest
@@ -11,43 +11,12 @@ from training.data import (
     SequenceSpec,
     StaticFilterConfig,
     build_datasets,
-    build_frame_cache,
     make_loader,
     set_loader_epoch,
     snippet_frames,
 )
 from training.data.augment import affine_matrix, transform_intrinsics
 from training.data.frame_cache import CachedSequence
-
-
-class CountingSequence:
-    """Delegates to a real Sequence and counts decoded frames; optionally fails after ``fail_after``."""
-
-    def __init__(self, seq, fail_after=None):
-        self._seq, self.decoded, self.fail_after = seq, 0, fail_after
-
-    def __getattr__(self, name):
-        return getattr(self._seq, name)
-
-    def __len__(self):
-        return len(self._seq)
-
-    def __getitem__(self, i):
-        if self.fail_after is not None and self.decoded >= self.fail_after:
-            raise KeyboardInterrupt("simulated interruption")
-        self.decoded += 1
-        return self._seq[i]
-
-
-def _opener(record, fail_after=None):
-    from sequences import open_sequence
-
-    def open_fn(spec):
-        seq = CountingSequence(open_sequence(spec.path, **spec.options), fail_after)
-        record.append(seq)
-        return seq
-
-    return open_fn
 
 
 @pytest.fixture(scope="module")
@@ -175,3 +144,10 @@ def test_clear_errors(tmp_path, kitchen_path):
         build_datasets(_cfg(kitchen_path, tmp_path, static_filter=StaticFilterConfig(min_motion=1e6)), progress=False)
     with pytest.raises(ValueError, match="not a frame cache"):
         CachedSequence(tmp_path)
+
+
+def test_empty_validation_split_is_an_error(tmp_path, kitchen_path):
+    cfg = _cfg(kitchen_path, tmp_path, val_split="range", val_fraction=0.05, frame_skip=2,
+               static_filter=StaticFilterConfig(measure="none"))
+    with pytest.raises(ValueError, match="validation split .* has no snippets"):
+        build_datasets(cfg, progress=False)

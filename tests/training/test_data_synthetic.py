@@ -100,3 +100,11 @@ def test_missing_synthetic_pseudo_depth(synth_seq, tmp_path):
     assert "14 of 14 frames have no pseudo-depth for teacher synthetic" in msg
     assert "first missing: 0.000000, 0.033333, 0.066667" in msg
     assert f"scvo pseudo-depth {synth_seq} --teacher synthetic --cache-dir {tmp_path / 'empty'}" in msg
+
+
+def test_coarse_pseudo_depth_is_announced(synth_seq, tmp_path):
+    cfg = _cfg(synth_seq, tmp_path)
+    cfg.pseudo_depth = dataclasses.replace(cfg.pseudo_depth, storage_size=(48, 32))
+    with pytest.warns(UserWarning, match="coarser than the training frames need"):
+        ds = build_datasets(cfg, require_pseudo_depth=True, progress=False).train
+    assert ds[0]["pseudo_depth"].shape == (1, 64, 96)

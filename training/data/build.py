@@ -106,6 +106,11 @@ def build_datasets(cfg: DataConfig, *, require_pseudo_depth: bool = False, progr
             f"{kept} targets left by the static filter (min_motion {cfg.static_filter.min_motion} "
             f"{cfg.static_filter.measure}); lower the threshold or the frame skip"
         )
+    if cfg.val_split != "none" and sum(len(t) for t in val_t) == 0:
+        raise ValueError(
+            f"the validation split ({cfg.val_split}, val_fraction {cfg.val_fraction}) has no snippets with frame_skip "
+            f"{k}; raise val_fraction or hold out a longer sequence"
+        )
     pseudo = _pseudo_depth_arrays(cfg, opened, cached, require_pseudo_depth, progress)
     train = SnippetDataset(cached, train_index, cfg, augment=cfg.augment.enabled, pseudo_depth=pseudo)
     val = None

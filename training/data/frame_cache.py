@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import shutil
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -282,6 +283,12 @@ class CachedSequence:
         (sw, sh), K_store = pcache.storage_geometry()
         name = p.name
         w, h = self.size
+        if K_store[0, 0] < 0.99 * self.K[0, 0] or K_store[1, 1] < 0.99 * self.K[1, 1]:
+            warnings.warn(
+                f"{pcache.directory}: pseudo-depth stored at {sw}x{sh} is coarser than the training frames need "
+                f"(cache {w}x{h}); it is upsampled. Recompute with a larger --storage-size for sharp edges.",
+                stacklevel=3,
+            )
         tmp = self.directory / f".{name}.{os.getpid()}.partial"
         out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float16, shape=(len(self), h, w))
         for i, fid in enumerate(tqdm(self.frame_ids, desc=f"pseudo-depth into cache {self.name}", unit="frame", disable=not progress)):
