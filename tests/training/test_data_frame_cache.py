@@ -136,3 +136,14 @@ def test_map_between_views_follows_K(box, size):
     # a plain crop + shrink is area-averaged exactly as the frame cache resizes images
     x0, y0, w, h = box
     np.testing.assert_allclose(out, cv2.resize(src[y0:y0 + h, x0:x0 + w], size, interpolation=cv2.INTER_AREA), atol=1e-6)
+
+
+def test_unregistered_depth_is_not_cached(tmp_path, kitchen_path):
+    from sequences import open_sequence
+
+    seq = open_sequence(kitchen_path, end=3, register_depth=False)  # 7-Scenes depth in the depth camera
+    with pytest.warns(UserWarning, match="not registered"):
+        cache = build_frame_cache(seq, tmp_path, (96, 64), progress=False)
+    assert not cache.has_depth and cache.depth() is None
+    registered = build_frame_cache(open_sequence(kitchen_path, end=3), tmp_path, (96, 64), progress=False)
+    assert registered.has_depth and registered.depth().shape == (3, 64, 96)

@@ -343,6 +343,12 @@ def build_frame_cache(seq, root: str | os.PathLike, size: tuple[int, int], resiz
         src_size = tuple(int(v) for v in seq.size)
         box = crop_box(src_size, size, resize)
         has_depth = bool(seq.has_depth) if hasattr(seq, "has_depth") else seq[0].depth is not None
+        depth_K = getattr(seq, "depth_K", None)
+        if has_depth and depth_K is not None and not np.allclose(depth_K, seq.K):
+            # raw depth in its own camera (register_depth=False): not pixel-aligned with the image
+            warnings.warn(f"{seq.path}: depth is not registered to the RGB image; samples carry no depth_gt",
+                          stacklevel=2)
+            has_depth = False
         has_masks = bool(seq.has_masks) if hasattr(seq, "has_masks") else seq[0].mask is not None
         meta = {
             "version": CACHE_VERSION,
