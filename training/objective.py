@@ -249,8 +249,10 @@ def compute_objective(
         pseudo = torch.where(pseudo_ok, pseudo_depth_tgt, torch.ones_like(pseudo_depth_tgt)).detach()
         need_normals = active["normal"] or active["relative_normal"] or monitor
         if need_normals:
-            normals = geometry.normals_from_points(full.points_tgt)  # reuses L_P's back-projection
-            pseudo_normals = geometry.depth_to_normals(pseudo, K)
+            with torch.set_grad_enabled(torch.is_grad_enabled() and (active["normal"] or active["relative_normal"])):
+                normals = geometry.normals_from_points(full.points_tgt)  # reuses L_P's back-projection
+            with torch.no_grad():
+                pseudo_normals = geometry.depth_to_normals(pseudo, K)
             normal_ok = normal_validity(pseudo_ok)
         rank_gen, ern_gen = _sub_generators(generator, tgt.device)
 

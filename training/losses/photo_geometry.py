@@ -20,6 +20,8 @@ Choices, where SC-Depth's code and Monodepth2 differ or could be better:
   that projects inside".
 - M_s weighting uses (1 - D_diff) of the same direction, detached (it weights, it is not trained).
 - Both means are pooled over every kept pixel of every direction; with no kept pixel they are 0.
+- Validity is geometric (projects inside the other image, in front of its camera); the released
+  code's extra test for black pixels (a zero-padding artefact there) is not needed.
 """
 
 from __future__ import annotations

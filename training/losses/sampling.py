@@ -13,6 +13,10 @@ Pairs are flat pixel indices (row * W + col) of shape (B, N): point 0 and point 
   px, ordered a (far, -), b (near, -), c (near, +), d (far, +); neighbours are paired: (a, b), (b, c),
   (c, d), so (b, c) straddles the edge. Unlike the released code the direction keeps its sign
   (``abs(cos)``/``abs(sin)`` there sends points along the wrong diagonal for half the edge angles).
+  A fixed number of anchors per image (drawn with replacement) keeps the batch vectorised; the
+  released code uses as many anchors as there are edge pixels, also samples around edges of the
+  pseudo-normal map and skips image edges that are pseudo-depth edges. Those two extras are not in
+  method.md and are not done here.
 """
 
 from __future__ import annotations
