@@ -113,17 +113,19 @@ def camera_trajectory(cfg: SynthConfig, rng: np.random.Generator) -> np.ndarray:
     return T
 
 
-_SMOOTH_S = 0.3  # Gaussian smoothing of the walked polyline, seconds: rounds the corners
-_SMOOTH_MARGIN = 0.2  # how far smoothing may move a point off the polyline (about speed x mean lag)
+_SMOOTH_S = 0.2  # Gaussian smoothing of the walked polyline, seconds: rounds the corners
+_MAX_SPEED = 1.2  # legs are walked at (0.8 .. 1.2) x mover_speed
+_GAP = 0.05  # movers pass each other at least this far apart (m, between their bounding circles)
 
 
-def _walk(cfg, rng, lo, hi, radius, cam_xy, cam_fwd, half_fov, others) -> np.ndarray | None:
+def _walk(cfg, rng, lo, hi, radius, cam_xy, cam_fwd, half_fov, others, in_view_share) -> np.ndarray | None:
     """One mover's floor positions (N, 2), or None when no clear route was found.
 
     A polyline through waypoints, walked at ~``mover_speed`` and built one leg at a time: a leg is
     kept only if, over its frames, it stays ``mover_camera_clearance`` (+ a margin for the
-    smoothing) from the camera and clear of the earlier movers; otherwise it is redrawn, and when no
-    leg passes the mover waits a moment. Most waypoints lie inside the camera's view at about the
+    smoothing) from the camera and clear of the earlier movers; otherwise it is redrawn. When no leg
+    passes, the mover waits a moment; when it cannot even wait (the camera is coming), its last leg
+    is taken back and another one drawn. Most waypoints lie inside the camera's view at about the
     time they are reached. The polyline is then smoothed in time (a convex combination of its points,
     so it stays on the convex free floor) and checked again exactly.
     """
@@ -132,7 +134,7 @@ def _walk(cfg, rng, lo, hi, radius, cam_xy, cam_fwd, half_fov, others) -> np.nda
     horizon = (n - 1 + pad) / cfg.fps
 
     def in_view(j):
-        for _ in range(30):
+        for _ in range(10):
             r = rng.uniform(1.6, 3.5)
             beta = rng.uniform(-0.75, 0.75) * half_fov
             c, s = np.cos(beta), np.sin(beta)
@@ -160,45 +162,58 @@ def _walk(cfg, rng, lo, hi, radius, cam_xy, cam_fwd, half_fov, others) -> np.nda
         xy = p + w * (q - p)
         if np.linalg.norm(xy - cam_xy[frames], axis=1).min() < cfg.mover_camera_clearance + margin:
             return False
-        return all(np.linalg.norm(xy - oxy[frames], axis=1).min() >= radius + orad + 0.1 + margin for oxy, orad in others)
+        return all(np.linalg.norm(xy - oxy[frames], axis=1).min() >= radius + orad + _GAP + margin for oxy, orad in others)
 
+    # smoothing moves a point by at most max speed x mean |lag| = v sigma sqrt(2 / pi) off the
+    # polyline: legs keep that much more clearance, so the smoothed path keeps the clearance
+    margin = _MAX_SPEED * cfg.mover_speed * _SMOOTH_S * np.sqrt(2 / np.pi) + 0.02
     times, points = [], []
     for _ in range(200):  # the start: in view if possible, clear of everything at t = 0
-        p = in_view(0) if rng.random() < max(cfg.mover_in_view, 0.5) else None
+        p = in_view(0) if rng.random() < max(in_view_share, 0.5) else None
         p = rng.uniform(lo, hi) if p is None else p
-        if clear(p, p, 0.0, 0.0, _SMOOTH_MARGIN):
+        if clear(p, p, 0.0, 0.0, margin):
             times, points = [0.0], [p]
             break
     if not points:
         return None
+    budget = 3000 + 100 * horizon  # candidate legs to try before giving up (a crowded floor)
+    tried = 0
     while times[-1] <= horizon:
         t, prev = times[-1], points[-1]
         j = min(int(round((t + 2.0) * cfg.fps)), n - 1)  # where the camera looks in ~2 s
+        found = None
         for k in range(100):
             # after many misses the view is crowded: look anywhere on the floor instead
-            wants_view = rng.random() < cfg.mover_in_view
+            wants_view = rng.random() < in_view_share
             p = in_view(j) if k < 40 and wants_view else None
             p = toward_view(j, prev) if p is None and wants_view else p
             p = rng.uniform(lo, hi) if p is None else p
             leg = np.linalg.norm(p - prev)
+            tried += 1
             if not 0.8 <= leg <= 3.5:
                 continue
-            t_next = t + leg / (cfg.mover_speed * rng.uniform(0.8, 1.2))
-            if clear(prev, p, t, t_next, _SMOOTH_MARGIN):
+            t_next = t + leg / (cfg.mover_speed * rng.uniform(0.8, _MAX_SPEED))
+            if clear(prev, p, t, t_next, margin):
+                found = (p, t_next)
                 break
-        else:
-            p, t_next = prev, t + 0.5  # wait a moment
-            if not clear(prev, prev, t, t_next, _SMOOTH_MARGIN):
+        if found is None and clear(prev, prev, t, t + 0.5, margin):
+            found = (prev, t + 0.5)  # wait a moment
+        if found is None:
+            # cornered (the camera is coming): take back the last leg and walk elsewhere
+            if len(points) < 2 or tried > budget:
                 return None
-        times.append(t_next)
-        points.append(p)
+            times.pop()
+            points.pop()
+            continue
+        points.append(found[0])
+        times.append(found[1])
     times, points = np.asarray(times), np.asarray(points)
     t_frames = np.arange(n + pad) / cfg.fps
     poly = np.stack([np.interp(t_frames, times, points[:, k]) for k in range(2)], 1)
     xy = gaussian_filter1d(poly, _SMOOTH_S * cfg.fps, axis=0, mode="nearest")[:n]
     if np.linalg.norm(xy - cam_xy, axis=1).min() < cfg.mover_camera_clearance:
         return None
-    if any(np.linalg.norm(xy - oxy, axis=1).min() < radius + orad + 0.1 for oxy, orad in others):
+    if any(np.linalg.norm(xy - oxy, axis=1).min() < radius + orad + _GAP for oxy, orad in others):
         return None
     return xy
 
@@ -233,8 +248,10 @@ def mover_trajectories(
         r = model.radius
         lo, hi = scene.free_min + r + 0.05, scene.free_max - r - 0.05
         xy = None
-        for _attempt in range(10):
-            xy = _walk(cfg, rng, lo, hi, r, cam_xy, cam_fwd, half_fov, placed)
+        for attempt in range(12):
+            # a crowded floor: later attempts let the mover roam more instead of seeking the view
+            share = cfg.mover_in_view * (1.0, 0.5, 0.0)[attempt // 4]
+            xy = _walk(cfg, rng, lo, hi, r, cam_xy, cam_fwd, half_fov, placed, share)
             if xy is not None:
                 break
         if xy is None:

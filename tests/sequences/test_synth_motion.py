@@ -20,7 +20,8 @@ def _angular_speed_deg_s(T: np.ndarray, fps: float) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def worlds():
-    return [build_world(SynthConfig(seed=s, movers=2)) for s in SEEDS]
+    # the default (300 frames, 2 movers) for several seeds, plus a long sequence with a crowd
+    return [build_world(SynthConfig(seed=s, movers=2)) for s in SEEDS] + [build_world(SynthConfig(seed=1, frames=1800, movers=3))]
 
 
 def test_camera_is_hand_held_inside_the_free_floor(worlds):
@@ -123,8 +124,9 @@ def test_frame_times():
 
 
 def test_impossible_crowd_is_a_clear_error():
-    with pytest.raises(ValueError, match="could not route mover .* fewer movers"):
-        build_world(SynthConfig(seed=0, movers=25))
+    # a small room: no spot on its free floor keeps the clearance from the camera
+    with pytest.raises(ValueError, match="could not route mover 1 of 2 .* fewer movers or a larger room_size"):
+        build_world(SynthConfig(seed=0, movers=2, room_size=(3.6, 3.6, 2.8)))
 
 
 @pytest.mark.parametrize(
