@@ -66,6 +66,10 @@ class TrackerConfig:
     # depth, degrees); a successful alignment beyond them is treated as a failure.
     max_frame_translation_ratio: float = 0.25
     max_frame_rotation_deg: float = 20.0
+    # A result this far from the guess it started at (same units) may be a wrong local minimum:
+    # the next guess is tried too and the result with more inliers kept.
+    max_velocity_change_ratio: float = 0.02
+    max_velocity_change_deg: float = 2.0
     # Consecutive lost frames after which the latest frame starts a new keyframe (recovery).
     lost_frames_before_new_keyframe: int = 2
     min_keyframe_depth_ratio: float = 0.2  # a frame needs this share of valid depth to be a keyframe
@@ -189,7 +193,10 @@ class VOConfig:
     output: OutputConfig = field(default_factory=OutputConfig)
     align: AlignerConfig = field(default_factory=AlignerConfig)
     mask: DynamicMaskConfig = field(default_factory=DynamicMaskConfig)
-    graph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
+    # Loop edges pass a strict alignment check before they are added; a Cauchy kernel at 3 sigma then
+    # mostly ignores the very drift they should correct (measured: synthetic loop with depth-scale
+    # drift, ATE 6.6 cm without loops, 5.9 cm at 3 sigma, 3.0 cm at 10 sigma, 3.0 cm without kernel).
+    graph: PoseGraphConfig = field(default_factory=lambda: PoseGraphConfig(loop_kernel_param=10.0))
     loops: LoopClosureConfig = field(default_factory=LoopClosureConfig)
     tsdf: FusionConfig = field(default_factory=FusionConfig)
     rerun: RerunLogConfig = field(default_factory=RerunLogConfig)

@@ -248,6 +248,7 @@ class VisualOdometry:
         self.frame_status: list[str] = []
         self.live_positions: list[np.ndarray] = []
         self.frames_lost = 0
+        self.mask_fractions: list[float] = []
         self.lost_events: list[dict] = []
         self.loop_stats = {"candidates": 0, "accepted": 0, "rejected": 0}
         self.covis_stats = {"tried": 0, "accepted": 0}
@@ -494,6 +495,8 @@ class VisualOdometry:
         self.frame_kf.append(kf)
         self.frame_T_kf.append(T_kf_cur.copy())
         self.frame_status.append(status)
+        if mask_cur is not None:
+            self.mask_fractions.append(float(mask_cur.mean()))
         with self.timer.stage("write"):
             self.traj_writer.write(frame.timestamp, T_world_cur)
         self.live_positions.append(T_world_cur[:3, 3].copy())
@@ -648,6 +651,7 @@ class VisualOdometry:
             "wall_s": {"loop": loop_s, "finish": None, "total": None},
             "timings_ms": summary["per_frame"],
             "fused_keyframes": getattr(self, "fusion_frames", 0),
+            "mask_fraction_mean": float(np.mean(self.mask_fractions)) if self.mask_fractions else 0.0,
             "interrupted": bool(interrupted),
         }
 
@@ -671,9 +675,12 @@ class VisualOdometry:
             from sequences.evaluation import evaluate_trajectory
 
             ec = self.cfg.eval
+            from sequences.trajectory import read_tum_trajectory
+
             try:
+                # the file as written (what `scvo eval trajectory.txt GT` reads), not the in-memory poses
                 m = evaluate_trajectory(
-                    traj,
+                    read_tum_trajectory(self.out / outputs.TRAJECTORY),
                     gt,
                     align=ec.resolved_align(self.monocular),
                     max_diff=ec.max_diff,

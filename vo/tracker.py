@@ -84,12 +84,27 @@ class Tracker:
             aligner = make_aligner(self.cfg.align)
             aligner.set_keyframe(image, depth, K, exclude_mask)
         self.aligner = aligner
+        self.kf_image = image
         self.kf_depth = depth
+        self.kf_exclude = None if exclude_mask is None else np.asarray(exclude_mask, bool)
         self.K = np.asarray(K, dtype=np.float64)
         self.median_depth = float(median_depth)
         self.T_kf_prev = np.eye(4) if T_newkf_prev is None else np.asarray(T_newkf_prev, dtype=np.float64)
         self.kf_votes = None
         self.kf_checks = 0
+
+    def _update_reference(self, timer) -> None:
+        """Re-prepare the keyframe without the movers later frames found in it (the keyframe's
+        own mask could only judge what the previous view saw; the first keyframe has none)."""
+        votes = self.keyframe_mover_votes()
+        if votes is None:
+            return
+        used = self.kf_exclude if self.kf_exclude is not None else np.zeros_like(votes)
+        if float((votes & ~used).mean()) <= self.cfg.tracker.realign_mask_growth:
+            return
+        with _maybe(timer, "keyframe"):
+            self.kf_exclude = used | votes
+            self.aligner.set_keyframe(self.kf_image, self.kf_depth, self.K, self.kf_exclude)
 
     def keyframe_mover_votes(self) -> np.ndarray | None:
         """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the
@@ -118,10 +133,16 @@ class Tracker:
         return [pn, cv]
 
     def _plausible(self, T_kf_cur: np.ndarray) -> bool:
-        T_prev_cur = invert_se3(self.T_kf_prev) @ T_kf_cur
-        dt, dr = pose_error(T_prev_cur, np.eye(4))
+        """Frame-to-frame motion within the absolute bounds."""
         c = self.cfg.tracker
+        dt, dr = pose_error(invert_se3(self.T_kf_prev) @ T_kf_cur, np.eye(4))
         return dt <= c.max_frame_translation_ratio * self.median_depth and dr <= c.max_frame_rotation_deg
+
+    def _jumped(self, T_kf_cur: np.ndarray, T_init: np.ndarray) -> bool:
+        """Far from the guess it started at: maybe a wrong local minimum (worth a second opinion)."""
+        c = self.cfg.tracker
+        dt, dr = pose_error(T_kf_cur, T_init)
+        return dt > c.max_velocity_change_ratio * self.median_depth or dr > c.max_velocity_change_deg
 
     def _mask(self, result: AlignResult, depth: np.ndarray | None) -> DynamicMasks | None:
         if not self.cfg.use_masks or depth is None or self.kf_depth is None:
@@ -150,20 +171,31 @@ class Tracker:
         accepted: TrackOutcome | None = None
         last: AlignResult | None = None
         attempts = 0
-        for name, T_init in tries:
+        for k, (name, T_init) in enumerate(tries):
             with _maybe(timer, "align"):
                 r = self.aligner.align(image, depth, T_init, exclude_mask=self.prev_mask)
             attempts += 1
             last = r
-            if r.success and self._plausible(r.T_kf_cur):
-                accepted = TrackOutcome(r.T_kf_cur, "ok", name, r, attempts)
+            if not (r.success and self._plausible(r.T_kf_cur)):
+                continue
+            candidate = TrackOutcome(r.T_kf_cur, "ok", name, r, attempts)
+            if accepted is None:
+                accepted = candidate
+                # a result far from its guess gets a second opinion from the next guess
+                if k + 1 < len(tries) and self._jumped(r.T_kf_cur, T_init):
+                    continue
                 break
+            # two results: keep the one more of the keyframe's points agree with
+            if r.inlier_ratio > accepted.result.inlier_ratio:
+                accepted = candidate
+            break
         if accepted is None:
             name, T_init = guesses[0]
             outcome = TrackOutcome(T_init.copy(), "lost", name, last, attempts)
             self.consecutive_lost += 1
             self._advance(outcome)
             return outcome
+        accepted.attempts = attempts
 
         self.consecutive_lost = 0
         with _maybe(timer, "mask"):
@@ -173,6 +205,7 @@ class Tracker:
                 self.kf_votes = np.zeros(masks.kf.shape, np.uint16)
             self.kf_votes += masks.kf
             self.kf_checks += 1
+            self._update_reference(timer)
             accepted.masks = masks
             accepted.mask_cur = masks.cur
             used = self.prev_mask if self.prev_mask is not None else np.zeros_like(masks.cur)
@@ -181,7 +214,14 @@ class Tracker:
                 with _maybe(timer, "align"):
                     r2 = self.aligner.align(image, depth, accepted.T_kf_cur, exclude_mask=masks.cur)
                 accepted.attempts += 1
-                if r2.success and self._plausible(r2.T_kf_cur):
+                # kept unless it jumped away from the first result or lost inliers (coarse-to-fine
+                # restarts at the coarsest level and can fall into another minimum)
+                if (
+                    r2.success
+                    and self._plausible(r2.T_kf_cur)
+                    and not self._jumped(r2.T_kf_cur, accepted.T_kf_cur)
+                    and r2.inlier_ratio >= accepted.result.inlier_ratio - 0.02
+                ):
                     accepted.T_kf_cur, accepted.result, accepted.realigned = r2.T_kf_cur, r2, True
         self._advance(accepted)
         return accepted
