@@ -241,11 +241,9 @@ class VisualOdometry:
         )
 
         # per-frame records (small: what re-expression needs)
-        self.frame_stamps: list[float] = []
-        self.frame_index: list[int] = []
-        self.frame_kf: list[int] = []
-        self.frame_T_kf: list[np.ndarray] = []
-        self.frame_status: list[str] = []
+        # one record per processed frame, appended in one step: (timestamp, sequence index,
+        # keyframe id, T_kf_frame, status)
+        self.frames: list[tuple[float, int, int, np.ndarray, str]] = []
         self.live_positions: list[np.ndarray] = []
         self.frames_lost = 0
         self.mask_fractions: list[float] = []
@@ -490,11 +488,7 @@ class VisualOdometry:
         # record the frame
         kf = self.kf_id
         T_world_cur = compose_world(self.graph.T_world(kf), self.graph.scale(kf), T_kf_cur)
-        self.frame_stamps.append(float(frame.timestamp))
-        self.frame_index.append(int(frame.index))
-        self.frame_kf.append(kf)
-        self.frame_T_kf.append(T_kf_cur.copy())
-        self.frame_status.append(status)
+        self.frames.append((float(frame.timestamp), int(frame.index), kf, T_kf_cur.copy(), status))
         if mask_cur is not None:
             self.mask_fractions.append(float(mask_cur.mean()))
         with self.timer.stage("write"):
@@ -538,7 +532,7 @@ class VisualOdometry:
     def finish(self, interrupted: bool = False) -> VOResult:
         self.t_loop_end = time.perf_counter()
         self.traj_writer.close()
-        n = self.n
+        n = self.n = len(self.frames)  # frames fully recorded
         metrics: dict = {"interrupted": bool(interrupted), "frames": n}
         if n == 0:
             outputs.write_json(self.out / outputs.METRICS, {**metrics, "frames_tracked": 0, "fps": 0.0, "timings_ms": {}})
@@ -549,9 +543,9 @@ class VisualOdometry:
             self.graph.optimize_full()
             T_world_kf = self.graph.all_poses()
             scales = self.graph.all_scales()
-            refs = {i: (self.frame_kf[i], self.frame_T_kf[i]) for i in range(n)}
+            refs = {i: (rec[2], rec[3]) for i, rec in enumerate(self.frames)}
             world = reexpress_non_keyframes(refs, T_world_kf, scales if self.use_sim3 else None)
-        traj = Trajectory(np.asarray(self.frame_stamps), np.stack([world[i] for i in range(n)]))
+        traj = Trajectory(np.asarray([rec[0] for rec in self.frames]), np.stack([world[i] for i in range(n)]))
         records = list(self.store.records.values())
         with self.timer.stage("write"):
             write_tum_trajectory(self.out / outputs.TRAJECTORY, traj, header=f"scvo run {self.seq.name}: optimised poses")
@@ -662,11 +656,12 @@ class VisualOdometry:
         Sim(3): the trajectory's Umeyama alignment (the only source of the scale)."""
         if self.use_sim3:
             return None if alignment is None else (alignment, "Sim(3) Umeyama alignment of the trajectory")
-        gt = self.seq.gt_poses[np.asarray(self.frame_index, dtype=np.int64)]
+        index = [rec[1] for rec in self.frames]
+        gt = self.seq.gt_poses[np.asarray(index, dtype=np.int64)]
         i = _first_gt_index(gt)
         if i is None:
             return None
-        return gt[i] @ invert_se3(traj.T_world_cam[i]), f"SE(3): estimate anchored to the ground truth at frame {self.frame_index[i]}"
+        return gt[i] @ invert_se3(traj.T_world_cam[i]), f"SE(3): estimate anchored to the ground truth at frame {index[i]}"
 
     def _evaluate(self, traj: Trajectory, mesh, metrics: dict) -> None:
         gt = self.seq.ground_truth
@@ -743,6 +738,34 @@ def _count(items) -> dict:
     return out
 
 
+class _DeferredInterrupt:
+    """SIGINT sets a flag the loop checks between frames; a second Ctrl-C interrupts at once.
+    Only in the main thread (elsewhere signal handlers cannot be set; KeyboardInterrupt still works)."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def install(self) -> None:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+
+    def uninstall(self) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
 def build_predictor(cfg: VOConfig):
     """A DepthPredictor for ``cfg.net.checkpoint`` (None when the configuration needs no network)."""
     if not cfg.needs_network:
@@ -782,11 +805,15 @@ def run_vo(
     vo = VisualOdometry(sequence, cfg, out_dir, predictor, rerun)
     vo.progress = progress
     interrupted = False
+    stop = _DeferredInterrupt()  # Ctrl-C stops at the next frame boundary (state stays consistent)
     bar = tqdm(total=len(sequence), desc="scvo run", unit="frame", disable=not progress, dynamic_ncols=True)
     frames = sequence.prefetch(threads=cfg.read_threads, ahead=4) if cfg.read_threads > 0 else iter(sequence)
     t_read = time.perf_counter()
     try:
+        stop.install()
         for frame in frames:
+            if stop.requested:
+                raise KeyboardInterrupt
             vo.timer.add("read", 1e3 * (time.perf_counter() - t_read))
             if on_frame is not None:
                 on_frame(vo.n)
@@ -802,7 +829,8 @@ def run_vo(
         vo.close()  # the live trajectory.txt stays: a valid prefix
         raise
     finally:
+        stop.uninstall()
         bar.close()
         if hasattr(frames, "close"):
             frames.close()
-    return vo.finish(interrupted=interrupted)
+    return vo.finish(interrupted=interrupted or stop.requested)

@@ -1,0 +1,173 @@
+"""`scvo run` and `scvo demo`: outputs, options, rerun recording, Ctrl-C, and every user error as one
+line `scvo: error: ...` with exit code 2."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from scvo.cli import main
+from sequences import read_tum_trajectory
+from sequences.synth import SynthConfig, generate_sequence
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli_synth") / "seq"
+    generate_sequence(out, SynthConfig(frames=40, width=128, height=96, movers=1, seed=1), progress=False)
+    return out
+
+
+def error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err, "expected an error message"
+    return err[-1]
+
+
+def test_run_writes_outputs_and_a_rerun_recording(synth, tmp_path, capsys):
+    out = tmp_path / "run"
+    rrd = tmp_path / "run.rrd"
+    rc = main(["run", str(synth), "--out", str(out), "--frames", "12", "--size", "128x96", "--quiet",
+               "--rerun", "save", str(rrd), "--set", "keyframes.max_frames=5"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "ATE RMSE" in printed and "12 frames" in printed
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["frames"] == 12 and m["frames_tracked"] == 12 and m["keyframes"] >= 3
+    assert m["ate"]["rmse"] < 0.02 and m["mode"]["rerun"].startswith("save")
+    assert len(read_tum_trajectory(out / "trajectory.txt")) == 12
+    for name in ("keyframes.txt", "mesh.ply", "cloud.ply", "config.yaml", "graph.json", "trajectory.png"):
+        assert (out / name).is_file(), name
+    assert rrd.is_file() and rrd.stat().st_size > 10_000  # images, depth, graph, map
+    assert "logging" in m["timings_ms"]
+    # the saved config reproduces the run's settings; --set went into it
+    cfg_text = (out / "config.yaml").read_text()
+    assert "max_frames: 5" in cfg_text and "depth: sensor" in cfg_text
+
+
+def test_config_file_and_overrides_compose(synth, tmp_path, capsys):
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text("keyframes:\n  max_frames: 3\nfusion: false\n")
+    out = tmp_path / "run"
+    assert main(["run", str(synth), "--out", str(out), "--frames", "8", "--quiet", "--config", str(cfg),
+                 "--set", "keyframes.min_frames=1", "--no-loops"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["keyframes"] >= 3 and not m["mode"]["loop_closure"]
+    assert not (out / "mesh.ply").exists()  # fusion off from the file
+
+
+def test_open3d_aligner_option(synth, tmp_path, capsys):
+    out = tmp_path / "o3d"
+    assert main(["run", str(synth), "--out", str(out), "--frames", "6", "--quiet", "--aligner", "open3d", "--no-fusion"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["mode"]["aligner"] == "open3d" and m["frames_tracked"] == 6 and m["ate"]["rmse"] < 0.03
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--checkpoint", "/nonexistent/model.ckpt"], "checkpoint file not found"),
+        (["--depth", "net"], "needs --checkpoint"),
+        (["--set", "keyframes.no_such_key=1"], "unknown config key"),
+        (["--set", "novalue"], "expected KEY=VALUE"),
+        (["--rerun", "save"], "--rerun save needs exactly one FILE"),
+        (["--frames", "0"], "--frames: must be at least 1"),
+        (["--set", "pose=sideways"], "pose"),
+    ],
+)
+def test_user_errors_are_one_line_exit_2(synth, tmp_path, capsys, extra, message):
+    rc = main(["run", str(synth), "--out", str(tmp_path / "o"), "--quiet", *extra])
+    assert rc == 2
+    line = error_line(capsys)
+    assert line.startswith("scvo: error:") and message in line
+
+
+def test_corrupt_checkpoint_is_a_clear_error(synth, tmp_path, capsys):
+    bad = tmp_path / "bad.ckpt"
+    bad.write_bytes(b"not a checkpoint at all")
+    assert main(["run", str(synth), "--checkpoint", str(bad), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    line = error_line(capsys)
+    assert str(bad) in line and "checkpoint" in line
+    assert not (tmp_path / "o").exists()  # nothing written before the checkpoint is known good
+
+
+def _rgb_folder(tmp_path, n=4):
+    """An image folder with no depth and no intrinsics (frames of the synthetic sequence)."""
+    folder = tmp_path / "images"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        cv2.imwrite(str(folder / f"{i:04d}.png"), rng.integers(0, 255, (96, 128, 3), dtype=np.uint8))
+    return folder
+
+
+def test_monocular_without_checkpoint_is_a_clear_error(tmp_path, capsys):
+    folder = _rgb_folder(tmp_path)
+    assert main(["run", str(folder), "--out", str(tmp_path / "o"), "--quiet", "--guess-intrinsics"]) == 2
+    line = error_line(capsys)
+    assert "monocular mode needs --checkpoint" in line and "no depth" in line
+
+
+def test_missing_intrinsics_is_a_clear_error(tmp_path, capsys):
+    folder = _rgb_folder(tmp_path)
+    assert main(["run", str(folder), "--out", str(tmp_path / "o"), "--quiet", "--depth", "net",
+                 "--checkpoint", str(tmp_path / "any.ckpt")]) == 2
+    line = error_line(capsys)
+    assert "no intrinsics" in line and "--intrinsics" in line and "--guess-intrinsics" in line
+
+
+@pytest.mark.filterwarnings("ignore:skipping unreadable frame")
+def test_unreadable_frame_is_a_clear_error(synth, tmp_path, capsys):
+    seq = tmp_path / "broken"
+    shutil.copytree(synth, seq)
+    victim = sorted((seq / "rgb").iterdir())[3]
+    victim.write_bytes(b"garbage")
+    assert main(["run", str(seq), "--out", str(tmp_path / "o"), "--frames", "8", "--quiet"]) == 2
+    assert victim.name in error_line(capsys)
+    # the live trajectory is the valid prefix of what was tracked before the bad frame
+    assert len(read_tum_trajectory(tmp_path / "o" / "trajectory.txt")) == 3
+    # --skip-unreadable drops the frame and goes on
+    assert main(["run", str(seq), "--out", str(tmp_path / "o2"), "--frames", "8", "--quiet", "--skip-unreadable"]) == 0
+    assert json.loads((tmp_path / "o2" / "metrics.json").read_text())["frames"] == 7
+
+
+def test_ctrl_c_finishes_the_outputs_and_exits_130(synth, tmp_path):
+    out = tmp_path / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "scvo", "run", str(synth), "--out", str(out), "--quiet"],
+                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    traj = out / "trajectory.txt"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if traj.is_file() and len(traj.read_text().splitlines()) >= 2 + 8:
+            break
+        if proc.poll() is not None:
+            pytest.fail(f"scvo run ended before the interrupt: {proc.communicate()}")
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interrupted"] is True and 8 <= m["frames"] < 40
+    assert len(read_tum_trajectory(traj)) == m["frames"]
+    assert "interrupted" in stdout
+
+
+def test_demo_prints_ate_and_map_figures(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--frames", "10", "--size", "96x72", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "generated synthetic sequence" in out and "ATE RMSE" in out and "map: accuracy" in out
+    assert (tmp_path / "run" / "metrics.json").is_file()
+    # a second call reuses the sequence
+    assert main(["demo", "--out", str(tmp_path), "--frames", "10", "--size", "96x72", "--quiet"]) == 0
+    assert "reusing synthetic sequence" in capsys.readouterr().out
