@@ -113,12 +113,16 @@ def camera_trajectory(cfg: SynthConfig, rng: np.random.Generator) -> np.ndarray:
     return T
 
 
-_SMOOTH_S = 0.2  # Gaussian smoothing of the walked polyline, seconds: rounds the corners
+_SMOOTH_S = 0.3  # Gaussian smoothing of the walked polyline, seconds: rounds the corners
 _MAX_SPEED = 1.2  # legs are walked at (0.8 .. 1.2) x mover_speed
-_GAP = 0.05  # movers pass each other at least this far apart (m, between their bounding circles)
+_GAP = 0.1  # movers pass each other at least this far apart (m, between their bounding circles)
+# extra clearance legs keep for the smoothing, which moves a point off the polyline by at most
+# max speed x mean |lag| = v sigma sqrt(2 / pi) (0.29 m at 1 m/s), far less except at sharp turns;
+# the smoothed path is checked again, exactly
+_SMOOTH_MARGIN = 0.2
 
 
-def _walk(cfg, rng, lo, hi, radius, cam_xy, cam_fwd, half_fov, others, in_view_share) -> np.ndarray | None:
+def _walk(cfg, rng, lo, hi, radius, cam_xy, cam_fwd, half_fov, others, in_view_share, smooth_s) -> np.ndarray | None:
     """One mover's floor positions (N, 2), or None when no clear route was found.
 
     A polyline through waypoints, walked at ~``mover_speed`` and built one leg at a time: a leg is
@@ -130,11 +134,11 @@ def _walk(cfg, rng, lo, hi, radius, cam_xy, cam_fwd, half_fov, others, in_view_s
     so it stays on the convex free floor) and checked again exactly.
     """
     n = len(cam_xy)
-    pad = int(np.ceil(3 * _SMOOTH_S * cfg.fps))
+    pad = int(np.ceil(3 * smooth_s * cfg.fps))
     horizon = (n - 1 + pad) / cfg.fps
 
     def in_view(j):
-        for _ in range(10):
+        for _ in range(30):
             r = rng.uniform(1.6, 3.5)
             beta = rng.uniform(-0.75, 0.75) * half_fov
             c, s = np.cos(beta), np.sin(beta)
@@ -164,9 +168,7 @@ def _walk(cfg, rng, lo, hi, radius, cam_xy, cam_fwd, half_fov, others, in_view_s
             return False
         return all(np.linalg.norm(xy - oxy[frames], axis=1).min() >= radius + orad + _GAP + margin for oxy, orad in others)
 
-    # smoothing moves a point by at most max speed x mean |lag| = v sigma sqrt(2 / pi) off the
-    # polyline: legs keep that much more clearance, so the smoothed path keeps the clearance
-    margin = _MAX_SPEED * cfg.mover_speed * _SMOOTH_S * np.sqrt(2 / np.pi) + 0.02
+    margin = _SMOOTH_MARGIN
     times, points = [], []
     for _ in range(200):  # the start: in view if possible, clear of everything at t = 0
         p = in_view(0) if rng.random() < max(in_view_share, 0.5) else None
@@ -210,7 +212,7 @@ def _walk(cfg, rng, lo, hi, radius, cam_xy, cam_fwd, half_fov, others, in_view_s
     times, points = np.asarray(times), np.asarray(points)
     t_frames = np.arange(n + pad) / cfg.fps
     poly = np.stack([np.interp(t_frames, times, points[:, k]) for k in range(2)], 1)
-    xy = gaussian_filter1d(poly, _SMOOTH_S * cfg.fps, axis=0, mode="nearest")[:n]
+    xy = gaussian_filter1d(poly, smooth_s * cfg.fps, axis=0, mode="nearest")[:n]
     if np.linalg.norm(xy - cam_xy, axis=1).min() < cfg.mover_camera_clearance:
         return None
     if any(np.linalg.norm(xy - oxy, axis=1).min() < radius + orad + _GAP for oxy, orad in others):
@@ -242,26 +244,40 @@ def mover_trajectories(
     fwd = T_world_cam[:, :2, 2]
     cam_fwd = fwd / np.maximum(np.linalg.norm(fwd, axis=1, keepdims=True), 1e-9)
     half_fov = np.deg2rad(cfg.fov_deg) / 2
-    out: list[np.ndarray] = []
-    placed: list[tuple[np.ndarray, float]] = []
-    for m, model in enumerate(movers):
-        r = model.radius
-        lo, hi = scene.free_min + r + 0.05, scene.free_max - r - 0.05
-        xy = None
-        for attempt in range(12):
-            # a crowded floor: later attempts let the mover roam more instead of seeking the view
-            share = cfg.mover_in_view * (1.0, 0.5, 0.0)[attempt // 4]
-            xy = _walk(cfg, rng, lo, hi, r, cam_xy, cam_fwd, half_fov, placed, share)
-            if xy is not None:
-                break
-        if xy is None:
-            raise ValueError(
-                f"synth: could not route mover {m + 1} of {len(movers)} clear of the camera and the other "
-                f"movers in a {cfg.room_size[0]}x{cfg.room_size[1]} m room; use fewer movers or a larger room_size"
-            )
-        placed.append((xy, r))
+    for _round in range(3):  # if a late mover cannot be routed, re-route them all
+        placed = _route_all(cfg, rng, scene, movers, cam_xy, cam_fwd, half_fov)
+        if placed is not None:
+            break
+    else:
+        raise ValueError(
+            f"synth: could not route {len(movers)} movers clear of the camera and of each other in a "
+            f"{cfg.room_size[0]}x{cfg.room_size[1]} m room; use fewer movers or a larger room_size"
+        )
+    out = []
+    for xy, _r in placed:
         T = np.tile(np.eye(4), (len(xy), 1, 1))
         T[:, :3, :3] = _rot_z(_headings(xy, cfg.fps))
         T[:, :2, 3] = xy
         out.append(T)
     return out
+
+
+def _route_all(cfg, rng, scene, movers, cam_xy, cam_fwd, half_fov) -> list | None:
+    """(floor path (N, 2), radius) per mover, each avoiding the ones before; None if one is stuck."""
+    placed: list[tuple[np.ndarray, float]] = []
+    for model in movers:
+        r = model.radius
+        lo, hi = scene.free_min + r + 0.05, scene.free_max - r - 0.05
+        xy = None
+        for attempt in range(12):
+            # a crowded floor: later attempts let the mover roam more instead of seeking the view,
+            # and round its corners less (the smoothed path strays less from the checked polyline)
+            share = cfg.mover_in_view * (1.0, 0.5, 0.0)[attempt // 4]
+            smooth_s = _SMOOTH_S * (1.0, 0.7, 0.5)[attempt // 4]
+            xy = _walk(cfg, rng, lo, hi, r, cam_xy, cam_fwd, half_fov, placed, share, smooth_s)
+            if xy is not None:
+                break
+        if xy is None:
+            return None
+        placed.append((xy, r))
+    return placed

@@ -125,7 +125,7 @@ def test_frame_times():
 
 def test_impossible_crowd_is_a_clear_error():
     # a small room: no spot on its free floor keeps the clearance from the camera
-    with pytest.raises(ValueError, match="could not route mover 1 of 2 .* fewer movers or a larger room_size"):
+    with pytest.raises(ValueError, match="could not route 2 movers .* fewer movers or a larger room_size"):
         build_world(SynthConfig(seed=0, movers=2, room_size=(3.6, 3.6, 2.8)))
 
 
