@@ -5,7 +5,6 @@ asymmetric K, so a perfect warp, a wrong pose, a moved object, an occluder and a
 are all known exactly.
 """
 
-import pytest
 import torch
 import torch.nn.functional as F
 from scipy.spatial.transform import Rotation
