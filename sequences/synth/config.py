@@ -59,7 +59,7 @@ class SynthConfig:
 
     # --- pseudo-depth (simulated single-image teacher) ----------------------------------------------
     pseudo_scale_range: tuple[float, float] = (0.3, 3.0)  # global scale per frame, log-uniform
-    pseudo_shift_range: tuple[float, float] = (-0.3, 0.3)  # shift, as a fraction of the frame's min depth
+    pseudo_shift_range: tuple[float, float] = (-0.3, 0.3)  # shift, a fraction of the smallest depth**gamma
     pseudo_gamma_range: tuple[float, float] = (0.85, 1.15)  # monotone non-linearity depth**gamma
     pseudo_distortion: float = 0.04  # std of the smooth multiplicative error (log units)
     pseudo_distortion_cells: int = 3  # its spatial frequency: control-point spacings across the image
