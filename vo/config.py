@@ -38,7 +38,7 @@ class KeyframeConfig:
     """When the current frame becomes the next keyframe (any criterion suffices)."""
 
     max_translation_ratio: float = 0.10  # |t_kf_cur| / the keyframe's median depth
-    max_rotation_deg: float = 10.0
+    max_rotation_deg: float = 12.0  # 7-Scenes ATE over 5/10/12/15 deg: 3.6/3.2/3.0/2.9 cm (benches/exp_vo.py)
     min_valid_ratio: float = 0.55  # overlap: share of the keyframe's points still seen by the frame
     min_inlier_ratio: float = 0.65  # alignment inliers (a mover or bad texture took over)
     max_frames: int = 60  # at most this many frames per keyframe (0 = no limit)
@@ -55,9 +55,8 @@ class KeyframeConfig:
 class TrackerConfig:
     """Initial guesses, re-alignment with the moving-object mask, tracking-loss handling."""
 
-    # A second alignment is tried from this other guess when the first fails (identity motion
-    # from the previous frame when the first was constant velocity, or the other of PoseNet /
-    # constant velocity).
+    # A second alignment is tried from the other guess when the first fails (no motion since the
+    # previous frame when the first was constant velocity; constant velocity after PoseNet).
     retry_other_guess: bool = True
     # Re-align once with the new dynamic mask when it covers more than this share of the image
     # beyond the mask used for the first alignment.
@@ -67,9 +66,14 @@ class TrackerConfig:
     max_frame_translation_ratio: float = 0.25
     max_frame_rotation_deg: float = 20.0
     # A result this far from the guess it started at (same units) may be a wrong local minimum:
-    # the next guess is tried too and the result with more inliers kept.
+    # it is aligned again on the finest ``fine_levels`` pyramid levels only, from the same guess,
+    # and the result with more inliers kept.
     max_velocity_change_ratio: float = 0.02
     max_velocity_change_deg: float = 2.0
+    fine_levels: int = 2
+    # Two candidate poses are compared by the share of keyframe pixels whose depth the frame
+    # confirms within this signed D_diff (~2 % of the depth).
+    agreement_ddiff: float = 0.01
     # Consecutive lost frames after which the latest frame starts a new keyframe (recovery).
     lost_frames_before_new_keyframe: int = 2
     min_keyframe_depth_ratio: float = 0.2  # a frame needs this share of valid depth to be a keyframe
@@ -98,7 +102,7 @@ class EdgeConfig:
     """
 
     use_graph: bool = True  # False: no pose graph (keyframe poses are chained odometry)
-    covisibility_keyframes: int = 2  # also align a new keyframe against this many earlier ones
+    covisibility_keyframes: int = 3  # also align a new keyframe against this many earlier ones
     loop_closure: bool = True
     information_inflation: float = 1.0
     trans_sigma_floor_ratio: float = 0.004  # x keyframe median depth
@@ -113,6 +117,9 @@ class EdgeConfig:
     loop_min_inlier_ratio: float = 0.75
     loop_min_valid_ratio: float = 0.35
     loop_max_translation_ratio: float = 0.5  # |t_cand_new| / median depth: "the same place"
+    # ... and the verifying alignment may move this far from its guess (x median depth, degrees)
+    loop_align_max_change_ratio: float = 1.0
+    loop_align_max_rotation_deg: float = 45.0
     # Covisibility edges are accepted with the tracking thresholds plus this overlap.
     covisibility_min_valid_ratio: float = 0.3
 

@@ -31,7 +31,7 @@ import dataclasses
 import os
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -46,8 +46,10 @@ from vo.config import VOConfig
 from vo.dynamic_mask import dynamic_mask
 from vo.edges import condition_information, relative_depth_scale, sigma_information
 from vo.keyframes import Keyframe, KeyframeStore, keyframe_reason, median_valid_depth, pack_mask
+from vo.descriptors import NetworkDescriptors
 from vo.loop_closure import LoopClosureDetector, thumbnail_descriptor
 from vo.pose_graph import PoseGraph, reexpress_non_keyframes
+from vo.poses import ChainedPoses, compose_world, relative_in_units
 from vo.rerun_log import RerunLogger
 from vo.timing import StageTimer
 from vo.tracker import Tracker
@@ -67,99 +69,6 @@ class VOResult:
         return None if ate is None else ate["rmse"]
 
 
-# --- small pose helpers ----------------------------------------------------------------------------
-
-
-def compose_world(T_world_kf: np.ndarray, scale_world_kf: float, T_kf_x: np.ndarray) -> np.ndarray:
-    """World pose of x from its keyframe's rigid pose and Sim(3) scale (x's translation in keyframe units)."""
-    out = np.eye(4)
-    out[:3, :3] = T_world_kf[:3, :3] @ T_kf_x[:3, :3]
-    out[:3, 3] = scale_world_kf * (T_world_kf[:3, :3] @ T_kf_x[:3, 3]) + T_world_kf[:3, 3]
-    return out
-
-
-def relative_in_units(T_world_a: np.ndarray, scale_world_a: float, T_world_b: np.ndarray) -> np.ndarray:
-    """T_a_b with its translation in a's depth units (inverse of ``compose_world``)."""
-    out = np.eye(4)
-    Ra = T_world_a[:3, :3]
-    out[:3, :3] = Ra.T @ T_world_b[:3, :3]
-    out[:3, 3] = Ra.T @ (T_world_b[:3, 3] - T_world_a[:3, 3]) / scale_world_a
-    return out
-
-
-class ChainedPoses:
-    """The pose-graph interface without optimisation (``edges.use_graph = False``): keyframe poses
-    stay what odometry chained; extra edges are recorded but change nothing."""
-
-    def __init__(self):
-        self._poses: dict[int, np.ndarray] = {}
-        self._scales: dict[int, float] = {}
-        self.edges: list[tuple[int, int, str]] = []
-
-    def __len__(self) -> int:
-        return len(self._poses)
-
-    def add_keyframe(self, kf_id: int, T_world_kf_initial: np.ndarray, scale: float = 1.0) -> None:
-        self._poses[int(kf_id)] = np.asarray(T_world_kf_initial, dtype=np.float64)
-        self._scales[int(kf_id)] = float(scale)
-
-    def add_edge(self, i, j, T_i_j, information, kind="odometry", scale_i_j=1.0, scale_information=None) -> None:
-        self.edges.append((int(i), int(j), kind))
-
-    def update(self) -> None:
-        pass
-
-    def optimize_full(self) -> None:
-        pass
-
-    def T_world(self, kf_id: int) -> np.ndarray:
-        return self._poses[int(kf_id)]
-
-    def scale(self, kf_id: int) -> float:
-        return self._scales[int(kf_id)]
-
-    def all_poses(self) -> dict[int, np.ndarray]:
-        return dict(self._poses)
-
-    def all_scales(self) -> dict[int, float]:
-        return dict(self._scales)
-
-
-class NetworkDescriptors:
-    """DepthNet's pooled features, centred by the mean of the first keyframes, into a loop database.
-
-    Pooled ReLU features of every image point the same way (cosine similarities all ~0.9), so the
-    raw vectors cannot separate places; centring removes that common part. Keyframes seen before the
-    mean is known are added once it is.
-    """
-
-    def __init__(self, detector: LoopClosureDetector, calibration: int):
-        self.detector = detector
-        self.calibration = max(int(calibration), 1)
-        self._buffer: list[tuple[int, np.ndarray, float]] = []
-        self.mean: np.ndarray | None = None
-
-    def _centred(self, d: np.ndarray) -> np.ndarray:
-        c = d - self.mean
-        return c if np.linalg.norm(c) > 1e-9 else d
-
-    def query(self, descriptor: np.ndarray, kf_id: int, timestamp: float):
-        if self.mean is None:
-            return []
-        return self.detector.query(self._centred(descriptor), kf_id, timestamp)
-
-    def add(self, kf_id: int, descriptor: np.ndarray, timestamp: float) -> None:
-        if self.mean is not None:
-            self.detector.add(kf_id, self._centred(descriptor), timestamp)
-            return
-        self._buffer.append((kf_id, np.asarray(descriptor, np.float32), timestamp))
-        if len(self._buffer) >= self.calibration:
-            self.mean = np.mean([d for _, d, _ in self._buffer], axis=0)
-            for k, d, t in self._buffer:
-                self.detector.add(k, self._centred(d), t)
-            self._buffer = []
-
-
 # --- the loop ----------------------------------------------------------------------------------------
 
 
@@ -173,6 +82,7 @@ class VisualOdometry:
         out_dir: str | os.PathLike,
         predictor=None,
         rerun: tuple[str, str | None] = ("off", None),
+        progress: bool = False,
     ):
         cfg = cfg.resolve(sequence.has_depth, str(sequence.path), has_network=predictor is not None)
         if cfg.needs_network and predictor is None:
@@ -182,6 +92,7 @@ class VisualOdometry:
         self.seq = sequence
         self.cfg = cfg
         self.predictor = predictor
+        self.progress = progress
         self.out = outputs.ensure_out_dir(out_dir)
         self.timer = StageTimer()
         self.monocular = cfg.monocular
@@ -401,7 +312,7 @@ class VisualOdometry:
             self.loop_stats["candidates"] += 1
             rec = self.store.records[cand]
             img_c, depth_c = self.store.load(cand)
-            aligner = make_aligner(self.run_cfg.align)
+            aligner = make_aligner(self._loop_align_cfg(rec.median_depth))
             aligner.set_keyframe(img_c, depth_c, self.K, rec.mask())
             T_est = relative_in_units(self.graph.T_world(cand), self.graph.scale(cand), T_world_new)
             accepted = None
@@ -428,6 +339,22 @@ class VisualOdometry:
             self.net_desc.add(kf_id, desc, timestamp)
         else:
             self.loop_db.add(kf_id, desc, timestamp)
+
+    def _loop_align_cfg(self, median_depth: float):
+        """The aligner for loop verification: it may start far from the answer (drift, or identity),
+        so its divergence gates are wider; acceptance is then judged by ``EdgeConfig.loop_*``."""
+        e, a = self.cfg.edges, self.run_cfg.align
+        direct = dataclasses.replace(
+            a.direct,
+            max_translation_change=e.loop_align_max_change_ratio * median_depth,
+            max_rotation_change_deg=e.loop_align_max_rotation_deg,
+        )
+        o3d = dataclasses.replace(
+            a.open3d,
+            max_translation_change=e.loop_align_max_change_ratio * median_depth,
+            max_rotation_change_deg=e.loop_align_max_rotation_deg,
+        )
+        return dataclasses.replace(a, direct=direct, open3d=o3d)
 
     def _live_integrate(self, kf_id: int) -> None:
         with self.timer.stage("fusion"):
@@ -511,7 +438,10 @@ class VisualOdometry:
     def _log_frame(self, frame, T_world_cur, mask_cur) -> None:
         lg = self.logger
         lg.set_frame(self.n, frame.timestamp)
-        depth = frame.depth if not self.monocular else None
+        depth = frame.depth
+        if self.monocular:  # network depth exists at keyframes only
+            last = self.store.last
+            depth = self.store.full(last.kf_id).depth if last is not None and last.frame_index == frame.index else None
         lg.log_frame(frame.image, frame.K, T_world_cur, depth, mask_cur)
         self._gt_in_est_world(frame.index)
         lg.log_timings(self.timer.frame())
@@ -576,6 +506,10 @@ class VisualOdometry:
         if self.logger.enabled:
             with self.timer.stage("logging"):
                 self.logger.log_trajectory("estimated", traj.positions)
+                if self._gt is not None and self._gt_anchor is not None:
+                    gt = self._gt[[rec[1] for rec in self.frames]]
+                    gt = gt[np.isfinite(gt[:, 0, 0])]
+                    self.logger.log_trajectory("ground_truth", (self._gt_anchor @ gt)[:, :3, 3])
                 self.logger.log_graph(T_world_kf, self.graph.edges)
                 if mesh is not None:
                     self.logger.log_map(mesh, final=True)
@@ -599,7 +533,7 @@ class VisualOdometry:
         every = max(int(self.cfg.output.fusion_every_keyframes), 1)
         chosen = records[::every]
         with self.timer.stage("fusion"):
-            for rec in tqdm(chosen, desc="fusion", unit="kf", disable=not getattr(self, "progress", False), leave=False):
+            for rec in tqdm(chosen, desc="fusion", unit="kf", disable=not self.progress, leave=False):
                 image, depth = self.store.load(rec.kf_id)
                 fusion.integrate(image, depth * scales[rec.kf_id], self.K, T_world_kf[rec.kf_id], rec.mask())
             mesh = fusion.extract_mesh()
@@ -802,8 +736,7 @@ def run_vo(
         sequence = sequence[: cfg.max_frames]
     if predictor is None:
         predictor = build_predictor(cfg)
-    vo = VisualOdometry(sequence, cfg, out_dir, predictor, rerun)
-    vo.progress = progress
+    vo = VisualOdometry(sequence, cfg, out_dir, predictor, rerun, progress)
     interrupted = False
     stop = _DeferredInterrupt()  # Ctrl-C stops at the next frame boundary (state stays consistent)
     bar = tqdm(total=len(sequence), desc="scvo run", unit="frame", disable=not progress, dynamic_ncols=True)

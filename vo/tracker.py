@@ -20,14 +20,15 @@ Per frame, ``Tracker.track`` returns the current frame's pose relative to the cu
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
-from vo.align import AlignResult, make_aligner
+from vo.align import AlignResult, align, make_aligner
 from vo.align.result import invert_se3, pose_error
 from vo.config import VOConfig
-from vo.dynamic_mask import DynamicMaskConfig, DynamicMasks, dynamic_mask
+from vo.dynamic_mask import DynamicMaskConfig, DynamicMasks, dynamic_mask, signed_depth_difference
 
 
 @dataclass
@@ -144,6 +145,30 @@ class Tracker:
         dt, dr = pose_error(T_kf_cur, T_init)
         return dt > c.max_velocity_change_ratio * self.median_depth or dr > c.max_velocity_change_deg
 
+    def _agreement(self, T_kf_cur: np.ndarray, depth: np.ndarray) -> float:
+        """Share of the keyframe's valid pixels whose depth the current frame confirms (|signed
+        D_diff| < ``agreement_ddiff``) at this pose: a fixed yardstick to compare two poses by (the
+        aligners' inlier ratios use residual scales fitted at each pose)."""
+        s = signed_depth_difference(self.kf_depth, depth, invert_se3(T_kf_cur), self.K, self.mask_cfg)
+        with np.errstate(invalid="ignore"):
+            return float(np.mean(np.abs(s) < self.cfg.tracker.agreement_ddiff))
+
+    def _better(self, a: AlignResult, b: AlignResult, depth, margin: float = 0.0) -> bool:
+        """Is alignment ``a`` better than ``b`` (by more than ``margin``)? Depth agreement when the
+        frame has depth, else the inlier ratio."""
+        if depth is not None and self.kf_depth is not None:
+            return self._agreement(a.T_kf_cur, depth) > self._agreement(b.T_kf_cur, depth) + margin
+        return a.inlier_ratio > b.inlier_ratio + margin
+
+    def _align_fine(self, image, depth, T_init, exclude_mask) -> AlignResult | None:
+        """The direct aligner on its finest ``tracker.fine_levels`` levels (None for Open3D)."""
+        ref = getattr(self.aligner, "reference", None)
+        levels = self.cfg.tracker.fine_levels
+        if ref is None or levels >= self.aligner.cfg.levels:
+            return None
+        cfg = dataclasses.replace(self.aligner.cfg, levels=levels)
+        return align(ref, image, depth, ref.K, T_init, cfg, exclude_mask)
+
     def _mask(self, result: AlignResult, depth: np.ndarray | None) -> DynamicMasks | None:
         if not self.cfg.use_masks or depth is None or self.kf_depth is None:
             return None
@@ -178,16 +203,17 @@ class Tracker:
             last = r
             if not (r.success and self._plausible(r.T_kf_cur)):
                 continue
-            candidate = TrackOutcome(r.T_kf_cur, "ok", name, r, attempts)
-            if accepted is None:
-                accepted = candidate
-                # a result far from its guess gets a second opinion from the next guess
-                if k + 1 < len(tries) and self._jumped(r.T_kf_cur, T_init):
-                    continue
-                break
-            # two results: keep the one more of the keyframe's points agree with
-            if r.inlier_ratio > accepted.result.inlier_ratio:
-                accepted = candidate
+            accepted = TrackOutcome(r.T_kf_cur, "ok", name, r, attempts)
+            if self._jumped(r.T_kf_cur, T_init):
+                # Far from its guess: maybe a wrong minimum the coarse levels led to (a mover
+                # dominating the small images). Second opinion: the fine levels only, from the
+                # same guess; the result more of the keyframe's points agree with wins.
+                with _maybe(timer, "align"):
+                    r2 = self._align_fine(image, depth, T_init, self.prev_mask)
+                if r2 is not None:
+                    attempts += 1
+                    if r2.success and self._plausible(r2.T_kf_cur) and self._better(r2, r, depth):
+                        accepted = TrackOutcome(r2.T_kf_cur, "ok", name, r2, attempts)
             break
         if accepted is None:
             name, T_init = guesses[0]
@@ -214,14 +240,9 @@ class Tracker:
                 with _maybe(timer, "align"):
                     r2 = self.aligner.align(image, depth, accepted.T_kf_cur, exclude_mask=masks.cur)
                 accepted.attempts += 1
-                # kept unless it jumped away from the first result or lost inliers (coarse-to-fine
-                # restarts at the coarsest level and can fall into another minimum)
-                if (
-                    r2.success
-                    and self._plausible(r2.T_kf_cur)
-                    and not self._jumped(r2.T_kf_cur, accepted.T_kf_cur)
-                    and r2.inlier_ratio >= accepted.result.inlier_ratio - 0.02
-                ):
+                # kept unless fewer of the keyframe's points agree with it (coarse-to-fine restarts
+                # at the coarsest level and can fall into another minimum)
+                if r2.success and self._plausible(r2.T_kf_cur) and self._better(r2, accepted.result, depth, margin=-0.02):
                     accepted.T_kf_cur, accepted.result, accepted.realigned = r2.T_kf_cur, r2, True
         self._advance(accepted)
         return accepted

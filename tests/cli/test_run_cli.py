@@ -28,13 +28,25 @@ def synth(tmp_path_factory):
     return out
 
 
+def read_rrd_entities(path) -> dict[str, set[str]]:
+    """{entity path: timeline names} of a saved recording, read back with rerun's RrdReader."""
+    import rerun.chunk as rc
+
+    out: dict[str, set[str]] = {}
+    for chunk in rc.RrdReader(path).stream().to_chunks():
+        names = set(chunk.to_record_batch().schema.names)
+        out.setdefault(chunk.entity_path, set()).update(n for n in ("frame", "time") if n in names)
+    return out
+
+
 def error_line(capsys) -> str:
     err = capsys.readouterr().err.strip().splitlines()
     assert err, "expected an error message"
     return err[-1]
 
 
-def test_run_writes_outputs_and_a_rerun_recording(synth, tmp_path, capsys):
+def test_run_writes_outputs_and_a_rerun_recording(synth, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("CI", "1")  # no rerun analytics
     out = tmp_path / "run"
     rrd = tmp_path / "run.rrd"
     rc = main(["run", str(synth), "--out", str(out), "--frames", "12", "--size", "128x96", "--quiet",
@@ -48,7 +60,13 @@ def test_run_writes_outputs_and_a_rerun_recording(synth, tmp_path, capsys):
     assert len(read_tum_trajectory(out / "trajectory.txt")) == 12
     for name in ("keyframes.txt", "mesh.ply", "cloud.ply", "config.yaml", "graph.json", "trajectory.png"):
         assert (out / name).is_file(), name
-    assert rrd.is_file() and rrd.stat().st_size > 10_000  # images, depth, graph, map
+    assert rrd.is_file() and rrd.stat().st_size > 10_000
+    entities = read_rrd_entities(rrd)
+    for path in ("/world/camera", "/world/camera/image", "/world/camera/image/depth", "/world/camera/image/mask",
+                 "/world/trajectory/estimated", "/world/trajectory/ground_truth", "/world/graph/keyframes",
+                 "/world/graph/odometry", "/world/map", "/timings/align", "/log"):
+        assert path in entities, path
+    assert {"frame", "time"} <= entities["/world/camera"]  # both timelines
     assert "logging" in m["timings_ms"]
     # the saved config reproduces the run's settings; --set went into it
     cfg_text = (out / "config.yaml").read_text()
@@ -171,3 +189,25 @@ def test_demo_prints_ate_and_map_figures(tmp_path, capsys):
     # a second call reuses the sequence
     assert main(["demo", "--out", str(tmp_path), "--frames", "10", "--size", "96x72", "--quiet"]) == 0
     assert "reusing synthetic sequence" in capsys.readouterr().out
+
+
+def test_monocular_on_a_real_video_with_a_random_checkpoint(shared_data, tmp_path, capsys):
+    """Videos are sequences too (DAVIS clip, no intrinsics: --guess-intrinsics, no ground truth)."""
+    import torch
+
+    from depth import ModelConfig
+    from depth.checkpoint import save_checkpoint
+    from depth.depth_net import DepthNet
+    from depth.pose_net import PoseNet
+
+    torch.manual_seed(0)
+    mc = ModelConfig(width=128, height=64, num_scales=1)
+    ckpt = save_checkpoint(tmp_path / "rand.ckpt", DepthNet(mc), PoseNet(mc))
+    video = shared_data / "davis_lady_running" / "lady-running.mp4"
+    out = tmp_path / "run"
+    assert main(["run", str(video), "--checkpoint", str(ckpt), "--out", str(out), "--frames", "5", "--size", "192x108",
+                 "--guess-intrinsics", "--quiet", "--threads", "2"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["frames"] == 5 and m["mode"]["depth"] == "net" and "ate" not in m
+    assert len(read_tum_trajectory(out / "trajectory.txt")) == 5
+    assert (out / "trajectory.png").is_file()  # the estimate alone

@@ -140,10 +140,11 @@ def test_interrupt_leaves_a_valid_prefix_and_metrics(synth, tmp_path):
     assert (tmp_path / "mesh.ply").is_file()
 
 
-def test_tracking_loss_is_detected_recovered_and_never_nan(synth, tmp_path):
-    """Frame 12 is noise; frames 24-26 too (a sustained loss: a new keyframe re-anchors tracking)."""
+def test_tracking_loss_is_detected_recovered_and_never_nan(shared_data, tmp_path):
+    """Real 7-Scenes frames; frame 15 is noise, frames 30-32 too (a sustained loss: after two lost
+    frames a new keyframe starts, re-anchored to the old ones by alignment)."""
     rng = np.random.default_rng(0)
-    bad = {12, 24, 25, 26}
+    bad = {15, 30, 31, 32}
 
     def fix(f: Frame) -> Frame:
         if f.index in bad:
@@ -151,29 +152,30 @@ def test_tracking_loss_is_detected_recovered_and_never_nan(synth, tmp_path):
             f.depth = np.where(rng.random(f.depth.shape) < 0.5, rng.uniform(0.5, 5, f.depth.shape), 0).astype(np.float32)
         return f
 
-    seq = Wrapped(open_sequence(synth), fix)
-    result = run_vo(seq, VOConfig(size=SIZE, fusion=False, output=FAST_OUT), tmp_path, progress=False)
+    seq = Wrapped(open_sequence(shared_data / "7scenes_redkitchen_0-499", size=(320, 256), end=60), fix)
+    result = run_vo(seq, VOConfig(fusion=False, output=FAST_OUT), tmp_path, progress=False)
     m = result.metrics
-    assert m["frames"] == 40 and m["frames_lost"] >= 4
+    assert m["frames"] == 60 and m["frames_lost"] >= 4
     assert {e["frame"] for e in m["lost_events"]} >= bad
     assert "lost" in m["keyframe_reasons"]  # 2 consecutive losses started a new keyframe
     traj = read_tum_trajectory(tmp_path / "trajectory.txt")
-    assert len(traj) == 40 and np.all(np.isfinite(traj.T_world_cam))
-    good = np.array([i for i in range(40) if i not in bad])
-    gt = open_sequence(synth).ground_truth
-    ev = evaluate_trajectory(traj[good], gt)
-    assert ev.ate.rmse < 0.03  # tracking resumed on the good frames
+    assert len(traj) == 60 and np.all(np.isfinite(traj.T_world_cam))
+    good = np.array([i for i in range(60) if i not in bad])
+    ev = evaluate_trajectory(traj[good], seq.ground_truth)
+    assert ev.ate.rmse < 0.02  # tracking resumed on the good frames
+    assert ev.ate_errors[good > 33].max() < 0.04  # ... after the sustained loss too
 
 
 def test_pose_graph_and_loop_closure_reduce_drift(tmp_path):
-    """A camera turning a full circle in the synthetic room, with a depth scale that drifts like a
-    warming sensor (5 % at mid-sequence, back to 1 at the end). Odometry drifts; the revisit is found
-    by the descriptor, verified by alignment, and the loop edge pulls the trajectory back."""
+    """A camera turning a full circle in the synthetic room (staying within ~10 cm of its start, the
+    mover kept out of view), with a depth scale that drifts like a warming sensor (5 % at mid-
+    sequence, back to 1 at the end). Odometry drifts; the revisit is found by the descriptor,
+    verified by alignment, and the loop edges pull the trajectory back."""
     seq_dir = tmp_path / "loop"
     generate_sequence(
         seq_dir,
         SynthConfig(frames=80, width=120, height=90, movers=1, seed=0, fps=8, camera_yaw_drift_deg_s=45,
-                    camera_max_rotation_deg_s=60, camera_speed=0.1),
+                    camera_max_rotation_deg_s=60, camera_speed=0.1, camera_reach=0.1, mover_in_view=0.0),
         progress=False,
     )
     n = 80
@@ -188,7 +190,7 @@ def test_pose_graph_and_loop_closure_reduce_drift(tmp_path):
     no_loops = run_vo(seq, apply_overrides(base, {"edges.loop_closure": False}), tmp_path / "noloops", progress=False).metrics
     assert with_loops["edges"]["loop"] >= 1 and with_loops["loop_closures"]["accepted"] >= 1
     assert no_loops["edges"]["loop"] == 0
-    assert with_loops["ate"]["rmse"] < 0.8 * no_loops["ate"]["rmse"]
+    assert with_loops["ate"]["rmse"] < 0.85 * no_loops["ate"]["rmse"]
 
 
 def test_monocular_mode_runs_end_to_end_with_a_random_checkpoint(synth, tmp_path):

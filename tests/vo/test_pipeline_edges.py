@@ -11,7 +11,8 @@ from depth.geometry import backproject, project, transform_points
 from vo.config import EdgeConfig
 from vo.edges import condition_information, relative_depth_scale, sigma_information
 from vo.loop_closure import LoopClosureConfig, LoopClosureDetector
-from vo.pipeline import NetworkDescriptors, compose_world, relative_in_units
+from vo.descriptors import NetworkDescriptors
+from vo.poses import compose_world, relative_in_units
 from vo.pose_graph import PoseGraph, PoseGraphConfig
 
 K = np.array([[120.0, 0, 78.3], [0, 118.0, 61.1], [0, 0, 1]])  # asymmetric on purpose
