@@ -6,14 +6,17 @@
 Variants: eager (plain eval model), channels_last, fused (conv+BN folded), fused_cl (both: the
 DepthPredictor default), bf16 (fused_cl under bfloat16 autocast: uses AMX / AVX512-BF16 where the
 CPU has them; not bit-exact, ~0.3 % mean depth difference), onnxruntime (the `scvo export` graph),
-compile (torch.compile of fused_cl; opt-in, ~40 s of compilation per shape), and predictor
-(DepthPredictor end to end on 640x480 uint8 frames: resize in, network, resize out; fp32).
+compile (torch.compile of fused_cl; opt-in, ~40 s of compilation per shape), and predictor /
+predictor_ort (DepthPredictor end to end on 640x480 uint8 frames: resize in, network, resize out;
+fp32; torch fused_cl / onnxruntime backend).
 
-Each (network, variant) runs in a fresh subprocess with ``torch.set_num_threads(threads)`` (ORT:
+By default each (network, variant) runs in a fresh subprocess with ``torch.set_num_threads(threads)`` (ORT:
 intra_op_num_threads); shapes run from the smallest to the largest input, so the process's max RSS
 after a shape (``resource.getrusage``) is that shape's peak. Latency: median over ``--runs`` timed
 calls after ``--warmup`` calls (and the minimum, the figure least disturbed by other processes),
-reported per frame (batch latency / batch). Random init weights:
+reported per frame (batch latency / batch). ``--interleave`` instead times all variants round-robin
+in one process, so that load from other processes hits them alike (fair ratios on a shared
+machine; no peak memory then). Random init weights:
 speed does not depend on the values. On a shared machine the figures are noisy: rerun and compare
 ratios measured in the same run.
 """
@@ -21,6 +24,7 @@ ratios measured in the same run.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import resource
@@ -30,8 +34,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-VARIANTS = ("eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "compile", "predictor")
-DEFAULT_VARIANTS = ("eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "predictor")
+VARIANTS = ("eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "compile", "predictor",
+            "predictor_ort")
+DEFAULT_VARIANTS = ("eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "predictor", "predictor_ort")
 
 
 def _rss_mib() -> float:
@@ -50,73 +55,95 @@ def _median_min_ms(fn, warmup: int, runs: int) -> tuple[float, float]:
     return 1000.0 * times[len(times) // 2], 1000.0 * times[0]
 
 
-def worker(net_name: str, variant: str, shapes: list, threads: int, warmup: int, runs: int) -> None:
-    """Print one JSON line per (W, H, batch)."""
+def _make_call(net, net_name: str, variant: str, cfg, batch: int, threads: int):
+    """A zero-argument callable running ``variant`` of ``net`` on a random batch."""
     import contextlib
     import tempfile
-    import warnings
 
     import numpy as np
     import torch
 
-    sys.path.insert(0, str(REPO))
-    from depth import DepthNet, DepthPredictor, ModelConfig, PoseNet
+    from depth import DepthNet, DepthPredictor
     from depth.inference_opt import fuse_conv_bn, optimize_for_inference, to_channels_last
 
+    h, w = cfg.height, cfg.width
+    gen = torch.Generator().manual_seed(batch)
+    x, y = torch.rand(batch, 3, h, w, generator=gen), torch.rand(batch, 3, h, w, generator=gen)
+    if variant == "onnxruntime":
+        import onnxruntime as ort
+
+        from depth.export import export_models, pose_path_for
+
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "m.onnx"
+            pair = (net, None) if net_name == "depth" else (DepthNet(cfg).eval(), net)
+            export_models(pair, out, verify=False)
+            so = ort.SessionOptions()
+            so.intra_op_num_threads = threads
+            so.inter_op_num_threads = 1
+            path = out if net_name == "depth" else pose_path_for(out)
+            sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        feeds = {"image": x.numpy()} if net_name == "depth" else {"img_tgt": x.numpy(), "img_ref": y.numpy()}
+        return lambda: sess.run(None, feeds)
+    if variant in ("predictor", "predictor_ort"):
+        frames = np.random.default_rng(0).integers(0, 256, (batch, 480, 640, 3), dtype=np.uint8)
+        backend = "onnxruntime" if variant == "predictor_ort" else "torch"
+        pred = DepthPredictor((net, None) if net_name == "depth" else (DepthNet(cfg), net), device="cpu",
+                              threads=threads, backend=backend)
+        if net_name == "depth":
+            return lambda: pred.predict_depth(frames)
+        return lambda: pred.predict_poses(frames, frames[::-1])
+
+    ctx = contextlib.nullcontext
+    if variant == "eager":
+        model = net
+    elif variant == "channels_last":
+        model = to_channels_last(copy.deepcopy(net))
+    elif variant == "fused":
+        model = fuse_conv_bn(net)
+    elif variant in ("fused_cl", "bf16", "compile"):
+        model = optimize_for_inference(net)
+        if variant == "compile":
+            model = torch.compile(model)
+        if variant == "bf16":
+            ctx = lambda: torch.autocast("cpu", dtype=torch.bfloat16)  # noqa: E731
+    else:
+        raise ValueError(f"unknown variant {variant!r}")
+    if variant in ("channels_last", "fused_cl", "bf16", "compile"):
+        x, y = (t.contiguous(memory_format=torch.channels_last) for t in (x, y))
+
+    def call():
+        with torch.inference_mode(), ctx():
+            return model(x) if net_name == "depth" else model(x, y)
+
+    return call
+
+
+def _setup(threads: int):
+    import warnings
+
+    import torch
+
+    sys.path.insert(0, str(REPO))
     warnings.filterwarnings("ignore")
     torch.set_num_threads(threads)
     torch.manual_seed(0)
+
+
+def _build(net_name: str, w: int, h: int):
+    from depth import DepthNet, ModelConfig, PoseNet
+
+    cfg = ModelConfig(width=w, height=h)
+    return (DepthNet(cfg) if net_name == "depth" else PoseNet(cfg)).eval(), cfg
+
+
+def worker(net_name: str, variant: str, shapes: list, threads: int, warmup: int, runs: int) -> None:
+    """One (network, variant) in this fresh process: one JSON line per (W, H, batch), with peak RSS."""
+    _setup(threads)
     base_rss = _rss_mib()
     for w, h, batch in shapes:
-        cfg = ModelConfig(width=w, height=h)
-        net = (DepthNet(cfg) if net_name == "depth" else PoseNet(cfg)).eval()
-        x = torch.rand(batch, 3, h, w)
-        y = torch.rand(batch, 3, h, w)
-        ctx = contextlib.nullcontext
-        if variant == "eager":
-            model = net
-        elif variant == "channels_last":
-            model = to_channels_last(net)
-        elif variant == "fused":
-            model = fuse_conv_bn(net)
-        elif variant in ("fused_cl", "bf16", "compile"):
-            model = optimize_for_inference(net)
-            if variant == "compile":
-                model = torch.compile(model)
-            if variant == "bf16":
-                ctx = lambda: torch.autocast("cpu", dtype=torch.bfloat16)  # noqa: E731
-        if variant in ("channels_last", "fused_cl", "bf16", "compile"):
-            x, y = (t.contiguous(memory_format=torch.channels_last) for t in (x, y))
-
-        if variant == "onnxruntime":
-            import onnxruntime as ort
-
-            from depth.export import export_models, pose_path_for
-
-            with tempfile.TemporaryDirectory() as tmp:
-                out = Path(tmp) / "m.onnx"
-                pair = (net, None) if net_name == "depth" else (DepthNet(cfg).eval(), net)
-                export_models(pair, out, verify=False)
-                so = ort.SessionOptions()
-                so.intra_op_num_threads = threads
-                so.inter_op_num_threads = 1
-                path = out if net_name == "depth" else pose_path_for(out)
-                sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-            xn, yn = x.numpy(), y.numpy()
-            feeds = {"image": xn} if net_name == "depth" else {"img_tgt": xn, "img_ref": yn}
-            call = lambda: sess.run(None, feeds)  # noqa: E731
-        elif variant == "predictor":
-            frames = np.random.default_rng(0).integers(0, 256, (batch, 480, 640, 3), dtype=np.uint8)
-            pred = DepthPredictor((net, None) if net_name == "depth" else (DepthNet(cfg), net), device="cpu")
-            if net_name == "depth":
-                call = lambda: pred.predict_depth(frames)  # noqa: E731
-            else:
-                call = lambda: pred.predict_poses(frames, frames[::-1])  # noqa: E731
-        else:
-            def call():
-                with torch.inference_mode(), ctx():
-                    return model(x) if net_name == "depth" else model(x, y)
-
+        net, cfg = _build(net_name, w, h)
+        call = _make_call(net, net_name, variant, cfg, batch, threads)
         t0 = time.perf_counter()
         call()  # first call (compile / ORT session warm-up) timed separately
         first_s = time.perf_counter() - t0
@@ -124,9 +151,42 @@ def worker(net_name: str, variant: str, shapes: list, threads: int, warmup: int,
         print(json.dumps({
             "net": net_name, "variant": variant, "w": w, "h": h, "batch": batch,
             "ms_per_frame": ms / batch, "ms_per_batch": ms, "min_ms_per_frame": ms_min / batch,
-            "first_call_s": first_s,
-            "peak_rss_mib": _rss_mib(), "base_rss_mib": base_rss,
+            "first_call_s": first_s, "peak_rss_mib": _rss_mib(), "base_rss_mib": base_rss,
         }), flush=True)
+
+
+def interleaved(nets: list, variants: list, shapes: list, threads: int, warmup: int, runs: int) -> list:
+    """All variants in one process, timed round-robin, so each sees the same load from other
+    processes (fair ratios on a busy machine). No per-variant peak memory in this mode."""
+    _setup(threads)
+    rows = []
+    for w, h, batch in shapes:
+        for net_name in nets:
+            net, cfg = _build(net_name, w, h)
+            calls, first = {}, {}
+            for v in variants:
+                calls[v] = _make_call(net, net_name, v, cfg, batch, threads)
+                t0 = time.perf_counter()
+                calls[v]()
+                first[v] = time.perf_counter() - t0
+                for _ in range(warmup):
+                    calls[v]()
+            times = {v: [] for v in variants}
+            for _ in range(runs):
+                for v in variants:
+                    t0 = time.perf_counter()
+                    calls[v]()
+                    times[v].append(time.perf_counter() - t0)
+            for v in variants:
+                t = sorted(times[v])
+                ms, ms_min = 1000 * t[len(t) // 2], 1000 * t[0]
+                rows.append({
+                    "net": net_name, "variant": v, "w": w, "h": h, "batch": batch,
+                    "ms_per_frame": ms / batch, "ms_per_batch": ms, "min_ms_per_frame": ms_min / batch,
+                    "first_call_s": first[v], "peak_rss_mib": float("nan"), "base_rss_mib": float("nan"),
+                })
+            print(f"  done {net_name} {w}x{h} batch {batch}", file=sys.stderr, flush=True)
+    return rows
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -145,6 +205,8 @@ def main() -> int:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--json", metavar="FILE", help="also write all rows as JSON")
+    ap.add_argument("--interleave", action="store_true",
+                    help="time all variants round-robin in one process (fair ratios under load; no peak memory)")
     ap.add_argument("--worker", nargs=3, metavar=("NET", "VARIANT", "SHAPES"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -168,6 +230,9 @@ def main() -> int:
         tqdm = lambda it, **k: it  # noqa: E731
     rows = []
     jobs = [(n, v) for n in args.nets.split(",") for v in variants]
+    if args.interleave:
+        rows = interleaved(args.nets.split(","), variants, shapes, args.threads, args.warmup, args.runs)
+        jobs = []
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     for net, variant in tqdm(jobs, desc="bench", unit="config"):
         cmd = [sys.executable, __file__, "--threads", str(args.threads), "--warmup", str(args.warmup),

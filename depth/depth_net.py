@@ -97,6 +97,17 @@ class DepthNet(nn.Module):
             check_image(image, "image", min_size=MIN_SIZE)
         return self.encoder(self.normalize(image))
 
+    @staticmethod
+    def global_descriptor(features: list[torch.Tensor]) -> torch.Tensor:
+        """(B, 512) L2-normalised image descriptor: the last encoder map, average-pooled (float32)."""
+        return F.normalize(features[-1].float().mean(dim=(2, 3)), dim=1)
+
+    def depth_and_descriptor(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Inference: full-resolution depth (B, 1, H, W) and ``global_descriptor`` from one encoder pass."""
+        feats = self.encode(image)
+        depth = self.disparity_to_depth(self.decoder(feats, all_scales=False)[0].float())
+        return depth, self.global_descriptor(feats)
+
     def forward(self, image: torch.Tensor) -> torch.Tensor | list[torch.Tensor]:
         sigmoids = self.decoder(self.encode(image), all_scales=self.training)
         depths = [self.disparity_to_depth(x) for x in sigmoids]

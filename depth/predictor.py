@@ -32,6 +32,7 @@ from depth.inference_opt import optimize_for_inference
 from depth.pose_net import PoseNet
 
 PRECISIONS = ("float32", "bfloat16", "float16")
+BACKENDS = ("torch", "onnxruntime")
 
 
 @dataclass
@@ -70,7 +71,10 @@ class DepthPredictor:
     with conv+BN fused and channels-last layout (same outputs to 1e-5; measured faster on CPU, see
     benches/bench_depth.py). ``precision``: 'float32' (default, exact), or 'bfloat16' / 'float16'
     autocast (faster on CPUs with AMX/AVX512-BF16 and on GPUs; depth differs by ~0.3 % on average).
-    ``batch_size`` bounds how many frames go through the network at once. The predictor runs its
+    ``batch_size`` bounds how many frames go through the network at once. ``backend``: 'torch'
+    (default) or 'onnxruntime' (CPU, float32: the nets are exported when the predictor is built,
+    which takes seconds; faster for PoseNet and much less hurt by other processes competing for the
+    cores, see benches/bench_depth.py; needs ``pip install 'scvo[export]'``). The predictor runs its
     own copies of the networks: the caller's modules keep their mode and device.
     """
 
@@ -82,6 +86,7 @@ class DepthPredictor:
         optimize: bool = True,
         precision: str = "float32",
         batch_size: int = 8,
+        backend: str = "torch",
     ):
         if threads is not None:
             if int(threads) < 1:
@@ -94,9 +99,14 @@ class DepthPredictor:
         self.device = resolve_device(device)
         if precision == "float16" and self.device.type != "cuda":
             raise ValueError("precision='float16' needs a CUDA device; use 'bfloat16' on CPU")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        if backend == "onnxruntime" and (self.device.type != "cpu" or precision != "float32"):
+            raise ValueError("backend='onnxruntime' runs on device='cpu' in precision='float32'")
         self.precision = precision
         self.batch_size = int(batch_size)
-        self.optimize = bool(optimize)
+        self.optimize = bool(optimize) and backend == "torch"
+        self.backend = backend
 
         if isinstance(model, (str, os.PathLike)):
             model = load_checkpoint(model)
@@ -114,8 +124,16 @@ class DepthPredictor:
             raise ValueError("model must hold a DepthNet and a PoseNet (or None)")
         self.model_config: ModelConfig = depth_net.cfg
         self.size = (int(self.model_config.width), int(self.model_config.height))  # (W, H)
-        self.depth_net = self._prepare(depth_net)
-        self.pose_net = None if pose_net is None else self._prepare(pose_net)
+        self._ort = None
+        self.has_pose = pose_net is not None
+        if backend == "onnxruntime":
+            from depth.onnx_backend import OnnxRuntimeNets
+
+            self._ort = OnnxRuntimeNets(depth_net, pose_net, threads)
+            self.depth_net = self.pose_net = None
+        else:
+            self.depth_net = self._prepare(depth_net)
+            self.pose_net = None if pose_net is None else self._prepare(pose_net)
 
     # --- setup --------------------------------------------------------------------------------
 
@@ -198,14 +216,19 @@ class DepthPredictor:
 
     def _infer_depth(self, x: torch.Tensor, want_features: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Model-resolution input (B, 3, h, w) -> (depth (B, 1, h, w) float32, pooled descriptor)."""
-        net = self.depth_net
+        if self._ort is not None:
+            depth, desc = self._ort.depth(x)
+            return depth, (desc if want_features else None)
         with self._autocast():
-            feats = net.encode(x)
-            depth = net.disparity_to_depth(net.decoder(feats, all_scales=False)[0].float())
-        desc = None
-        if want_features:
-            desc = F.normalize(feats[-1].float().mean(dim=(2, 3)), dim=1)
-        return depth, desc
+            depth, desc = self.depth_net.depth_and_descriptor(x)
+        return depth, (desc if want_features else None)
+
+    def _infer_pose(self, tgt: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        """Model-resolution pairs -> (B, 6) pose vectors (t, axis-angle) of T_ref_tgt."""
+        if self._ort is not None:
+            return self._ort.pose(tgt, ref)
+        with self._autocast():
+            return self.pose_net(tgt, ref)
 
     def _chunks(self, n: int):
         for start in range(0, n, self.batch_size):
@@ -259,16 +282,20 @@ class DepthPredictor:
         x = self._to_batch(images, "images")
         out = []
         for sl in self._chunks(x.shape[0]):
-            with self._autocast():
-                feats = self.depth_net.encode(self._to_model_input(x[sl]))
-            out.append(F.normalize(feats[-1].float().mean(dim=(2, 3)), dim=1).cpu())
+            xm = self._to_model_input(x[sl])
+            if self._ort is not None:  # the exported graph computes depth alongside
+                desc = self._ort.depth(xm)[1]
+            else:
+                with self._autocast():
+                    desc = DepthNet.global_descriptor(self.depth_net.encode(xm))
+            out.append(desc.cpu())
         return torch.cat(out).numpy()
 
     @torch.inference_mode()
     def predict_poses(self, imgs_tgt, imgs_ref) -> np.ndarray:
         """T_ref_tgt (N, 4, 4) float64 for N frame pairs (maps target-camera points into the
         reference camera; chain as T_world_tgt = T_world_ref @ T_ref_tgt)."""
-        if self.pose_net is None:
+        if not self.has_pose:
             raise ValueError("this predictor has no PoseNet (built from a DepthNet alone)")
         tgt = self._to_batch(imgs_tgt, "img_tgt")
         ref = self._to_batch(imgs_ref, "img_ref")
@@ -276,8 +303,7 @@ class DepthPredictor:
             raise ValueError(f"img_tgt and img_ref must have the same shape, got {tuple(tgt.shape)} and {tuple(ref.shape)}")
         out = []
         for sl in self._chunks(tgt.shape[0]):
-            with self._autocast():
-                vec = self.pose_net(self._to_model_input(tgt[sl]), self._to_model_input(ref[sl]))
+            vec = self._infer_pose(self._to_model_input(tgt[sl]), self._to_model_input(ref[sl]))
             out.append(pose_vec_to_mat(vec.double().cpu()))
         return torch.cat(out).numpy()
 

@@ -93,6 +93,17 @@ def test_encode_returns_the_feature_pyramid(net):
     assert [tuple(f.shape[-2:]) for f in feats] == [(32, 48), (16, 24), (8, 12), (4, 6), (2, 3)]
 
 
+def test_depth_and_descriptor_share_one_encoder_pass(net):
+    net.eval()
+    x = _images(2)
+    with torch.no_grad():
+        depth, desc = net.depth_and_descriptor(x)
+        torch.testing.assert_close(depth, net(x))
+        pooled = net.encode(x)[-1].mean(dim=(2, 3))
+    assert desc.shape == (2, 512)
+    torch.testing.assert_close(desc, pooled / pooled.norm(dim=1, keepdim=True))
+
+
 def test_gradients_reach_every_parameter_in_training(net):
     net.train()
     net.zero_grad()

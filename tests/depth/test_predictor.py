@@ -107,6 +107,23 @@ def test_optimised_path_equals_eager(nets):
     np.testing.assert_allclose(fast.predict_poses(frames, frames[::-1]), plain.predict_poses(frames, frames[::-1]), atol=1e-6)
 
 
+def test_onnxruntime_backend_equals_torch(nets):
+    pytest.importorskip("onnxruntime")
+    frames = _frames(2)
+    plain = DepthPredictor(nets, device="cpu", optimize=False)
+    ort = DepthPredictor(nets, device="cpu", backend="onnxruntime")
+    a, b = plain.predict(frames, K_IN, descriptor=True), ort.predict(frames, K_IN, descriptor=True)
+    np.testing.assert_allclose(b.depth, a.depth, atol=1e-4, rtol=0)
+    np.testing.assert_allclose(b.K, a.K)
+    np.testing.assert_allclose(b.descriptor, a.descriptor, atol=1e-5)
+    np.testing.assert_allclose(ort.descriptor(frames), a.descriptor, atol=1e-5)
+    np.testing.assert_allclose(ort.predict_poses(frames, frames[::-1]), plain.predict_poses(frames, frames[::-1]), atol=1e-6)
+    with pytest.raises(ValueError, match="backend='onnxruntime' runs on device='cpu' in precision='float32'"):
+        DepthPredictor(nets, device="cpu", backend="onnxruntime", precision="bfloat16")
+    with pytest.raises(ValueError, match="backend must be one of"):
+        DepthPredictor(nets, backend="tensorrt")
+
+
 def test_bfloat16_precision_is_close(nets):
     frames = _frames(1)
     fp32, _ = DepthPredictor(nets, device="cpu").predict_depth(frames)
