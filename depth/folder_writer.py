@@ -17,6 +17,7 @@ This module knows nothing of ``sequences``: the caller passes frame ids and a lo
 from __future__ import annotations
 
 import os
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -144,28 +145,38 @@ def write_depth_folder(
 
     todo = [i for i, fid in enumerate(ids) if overwrite or not done(fid)]
     first_K = None
+    def write(fid: str, depth: np.ndarray) -> None:
+        write_image_atomic(depth_dir / f"{fid}.png", depth_to_png16(depth, scale))
+        write_image_atomic(preview_dir / f"{fid}.jpg", colorize_depth(depth), [cv2.IMWRITE_JPEG_QUALITY, 90])
+
+    # PNG/JPEG encoding (cv2 releases the GIL) overlaps with the next batch's inference
+    pending: list[Future] = []
     bar = tqdm(total=len(todo), unit="frame", desc="depth", disable=not progress)
     try:
-        for start in range(0, len(todo), int(batch_size)):
-            idx = todo[start : start + int(batch_size)]
-            frames = [load_frame(i) for i in idx]
-            # one predictor call per run of equally sized frames (sizes rarely change mid-sequence)
-            groups: dict[tuple, list[int]] = {}
-            for j, (img, _) in enumerate(frames):
-                groups.setdefault(np.shape(img), []).append(j)
-            for members in groups.values():
-                imgs = [frames[j][0] for j in members]
-                Ks = [frames[j][1] for j in members]
-                K = None if any(k is None for k in Ks) else np.stack(Ks)
-                pred = predictor.predict(imgs, K=K, out_size=out_size)
-                for row, j in enumerate(members):
-                    fid = ids[idx[j]]
-                    write_image_atomic(depth_dir / f"{fid}.png", depth_to_png16(pred.depth[row], scale))
-                    write_image_atomic(preview_dir / f"{fid}.jpg", colorize_depth(pred.depth[row]), [cv2.IMWRITE_JPEG_QUALITY, 90])
-                    if first_K is None and pred.K is not None:
-                        first_K = pred.K[row]
-                    meta.setdefault("map_size", [int(pred.depth.shape[2]), int(pred.depth.shape[1])])
-            bar.update(len(idx))
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            for start in range(0, len(todo), int(batch_size)):
+                idx = todo[start : start + int(batch_size)]
+                frames = [load_frame(i) for i in idx]
+                # one predictor call per run of equally sized frames (sizes rarely change mid-sequence)
+                groups: dict[tuple, list[int]] = {}
+                for j, (img, _) in enumerate(frames):
+                    groups.setdefault(np.shape(img), []).append(j)
+                for members in groups.values():
+                    imgs = [frames[j][0] for j in members]
+                    Ks = [frames[j][1] for j in members]
+                    K = None if any(k is None for k in Ks) else np.stack(Ks)
+                    pred = predictor.predict(imgs, K=K, out_size=out_size)
+                    for row, j in enumerate(members):
+                        pending.append(pool.submit(write, ids[idx[j]], pred.depth[row]))
+                        if first_K is None and pred.K is not None:
+                            first_K = pred.K[row]
+                        meta.setdefault("map_size", [int(pred.depth.shape[2]), int(pred.depth.shape[1])])
+                # at most one batch of writes in flight; a failed write stops the run here
+                while len(pending) > len(idx):
+                    pending.pop(0).result()
+                bar.update(len(idx))
+            for fut in pending:
+                fut.result()
     finally:
         bar.close()
     if first_K is not None:
