@@ -188,7 +188,10 @@ class VOConfig:
     pose: PoseSource = "auto"
     size: tuple[int, int] = (320, 256)  # processing size (W, H): the sequence is resized to it, K follows
     use_masks: bool = True  # moving-object masks (alignment and fusion)
-    mask_residual_outliers: bool = False  # add the aligner's clustered outliers to the mask (see report)
+    # Add the aligner's clustered residual outliers to the mask: the only cue for a mover walking
+    # *away* (from the older view it looks like a disocclusion). Measured: synthetic 300 frames, 3
+    # movers, ATE 30 cm without it, 0.04 cm with it; 7-Scenes (static) 2.98 vs 2.95 cm, 0.2 % masked.
+    mask_residual_outliers: bool = True
     fusion: bool = True
     max_frames: int | None = None  # stop after this many frames
     read_threads: int = 1  # background threads decoding the next frames (0: read in the loop)

@@ -162,6 +162,7 @@ class VisualOdometry:
         self.loop_stats = {"candidates": 0, "accepted": 0, "rejected": 0}
         self.covis_stats = {"tried": 0, "accepted": 0}
         self.prev_image: np.ndarray | None = None
+        self.prev: dict | None = None  # the previous frame and how it was tracked (rescue keyframes)
         self.kf_id: int | None = None  # current keyframe
         self.frames_since_kf = 0
         self.K: np.ndarray | None = None
@@ -375,6 +376,7 @@ class VisualOdometry:
         if self.K is None:
             self.K = np.asarray(frame.K, dtype=np.float64)
         status = "ok"
+        result = None
         if self.kf_id is None:
             made = self._make_keyframe(frame, depth_sensor, np.eye(4), "first", None, None)
             if not made:
@@ -387,6 +389,11 @@ class VisualOdometry:
                     T_prev_cur_pn = self.predictor.predict_pose(image, self.prev_image)
             outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
             self.frames_since_kf += 1
+            if outcome.lost and self._rescue_keyframe():
+                # the previous frame is the keyframe now: track against it
+                self.tracker.prev_mask = self.prev["mask"]
+                outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
+                self.frames_since_kf = 1
             T_kf_cur, mask_cur = outcome.T_kf_cur, outcome.mask_cur
             result = outcome.result
             reason = None
@@ -425,7 +432,26 @@ class VisualOdometry:
             with self.timer.stage("logging"):
                 self._log_frame(frame, T_world_cur, mask_cur)
         self.prev_image = image
+        self.prev = {"frame": frame, "depth": depth_sensor, "T_kf": T_kf_cur, "kf": kf, "status": status,
+                     "result": result, "mask": mask_cur}
         self.n += 1
+
+    def _rescue_keyframe(self) -> bool:
+        """The current frame was lost but the previous one tracked: make the previous frame a
+        keyframe (its alignment is still good) so the current frame can be tracked against a view
+        closer to it. Returns whether a keyframe was made."""
+        p = self.prev
+        if p is None or p["status"] != "ok" or p["kf"] != self.kf_id or p["result"] is None:
+            return False
+        if np.allclose(p["T_kf"], np.eye(4)):  # the previous frame is the keyframe already
+            return False
+        if not self._make_keyframe(p["frame"], p["depth"], p["T_kf"], "rescue", p["result"], p["mask"]):
+            return False
+        stamp, idx, _, _, st = self.frames[-1]
+        self.frames[-1] = (stamp, idx, self.kf_id, np.eye(4), st)  # its record: the keyframe itself
+        self.tracker.consecutive_lost = 0
+        self.logger.log_event(f"tracking failed at frame {self.n}: previous frame {idx} became keyframe {self.kf_id}", level="WARN")
+        return True
 
     def _gt_in_est_world(self, idx: int) -> np.ndarray | None:
         if self._gt is None or not np.isfinite(self._gt[idx, 0, 0]):

@@ -119,7 +119,9 @@ def test_mover_masked_in_current_frame_and_voted_in_keyframe(world):
     w = world[0]
     # camera still between the frames, the mover walks: only the mover disagrees
     T0 = w.T_world_cam[10]
-    t, kf = tracker_at(world, T0, mover_frame=10)
+    # the depth-consistency mask alone (residual-outlier regions, on by default, also cover where
+    # the mover was: conservative, but not what this test measures)
+    t, kf = tracker_at(world, T0, cfg(mask_residual_outliers=False), mover_frame=10)
     cur = render(world, T0 @ se3((0.2, 0, 0), (0.005, 0, 0)), mover_frame=28)  # ~38 cm further
     out = t.track(cur.rgb, cur.depth)
     assert out.status == "ok" and out.mask_cur is not None
