@@ -13,7 +13,7 @@
 
     .venv/bin/python benches/exp_vo.py --only synth,7scenes
     .venv/bin/python benches/exp_vo.py --only mono --ckpt-7scenes runs/7s/best.ckpt --mono-size-7scenes 160x128 \\
-        --ckpt-kitti runs/kitti/best.ckpt --mono-size-kitti 384x128
+        --ckpt-kitti runs/kitti/best.ckpt --mono-size-kitti 320x96 --mono synth::data/synth_s10::runs/v3/best.ckpt::192x144
 
 All ATEs: Umeyama alignment on positions, association within 0.02 s, every frame matched (stated
 per row). Timings on the shared 2-core machine are noisy.
@@ -173,12 +173,19 @@ def exp_mono(args, out: Path) -> dict:
     from depth.predictor import DepthPredictor
 
     res = {}
-    for name, path, ckpt, size, extra in (
+    specs = [
         ("7scenes", SEVEN, args.ckpt_7scenes, args.mono_size_7scenes, {}),
         ("kitti07", KITTI, args.ckpt_kitti, args.mono_size_kitti, {}),
-    ):
+    ]
+    for spec in args.mono:  # NAME::SEQ::CKPT::WxH
+        try:
+            name, seq_path, ckpt, size = spec.split("::")
+        except ValueError:
+            raise SystemExit(f"--mono expects NAME::SEQ::CKPT::WxH, got {spec!r}") from None
+        specs.append((name, Path(seq_path), ckpt, size, {}))
+    for name, path, ckpt, size, extra in specs:
         if not ckpt:
-            print(f"\n[3] monocular {name}: no checkpoint given (--ckpt-{name.rstrip('07')}), skipped")
+            print(f"\n[3] monocular {name}: no checkpoint given, skipped")
             continue
         w, h = (int(v) for v in size.lower().split("x"))
         seq = open_sequence(path, size=(w, h), load_depth=False)
@@ -219,7 +226,9 @@ def main() -> int:
     p.add_argument("--ckpt-7scenes")
     p.add_argument("--mono-size-7scenes", default="160x128")
     p.add_argument("--ckpt-kitti")
-    p.add_argument("--mono-size-kitti", default="384x128")
+    p.add_argument("--mono-size-kitti", default="320x96")
+    p.add_argument("--mono", action="append", default=[], metavar="NAME::SEQ::CKPT::WxH",
+                   help="another monocular run (e.g. a held-out synthetic sequence), repeatable")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args()
     out = Path(args.out)

@@ -151,9 +151,8 @@ class VisualOdometry:
             self.out / outputs.TRAJECTORY, header=f"scvo run {sequence.name}: live (pre-optimisation) poses"
         )
 
-        # per-frame records (small: what re-expression needs)
-        # one record per processed frame, appended in one step: (timestamp, sequence index,
-        # keyframe id, T_kf_frame, status)
+        # one small record per processed frame (what re-expression needs), appended in one step:
+        # (timestamp, sequence index, keyframe id, T_kf_frame, status)
         self.frames: list[tuple[float, int, int, np.ndarray, str]] = []
         self.live_positions: list[np.ndarray] = []
         self.frames_lost = 0
