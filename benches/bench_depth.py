@@ -205,6 +205,9 @@ def main() -> int:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--json", metavar="FILE", help="also write all rows as JSON")
+    ap.add_argument("--omp-wait-policy", choices=("inherit", "PASSIVE", "ACTIVE"), default="inherit",
+                    help="OMP_WAIT_POLICY for torch's OpenMP threads (PASSIVE: no spinning; far faster when "
+                         "other processes compete for the cores)")
     ap.add_argument("--interleave", action="store_true",
                     help="time all variants round-robin in one process (fair ratios under load; no peak memory)")
     ap.add_argument("--worker", nargs=3, metavar=("NET", "VARIANT", "SHAPES"), help=argparse.SUPPRESS)
@@ -230,6 +233,9 @@ def main() -> int:
         tqdm = lambda it, **k: it  # noqa: E731
     rows = []
     jobs = [(n, v) for n in args.nets.split(",") for v in variants]
+    if args.omp_wait_policy != "inherit":  # before torch is imported here or in a worker
+        os.environ["OMP_WAIT_POLICY"] = args.omp_wait_policy
+    print(f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset: libgomp default, spinning)')}", file=sys.stderr)
     if args.interleave:
         rows = interleaved(args.nets.split(","), variants, shapes, args.threads, args.warmup, args.runs)
         jobs = []
@@ -243,7 +249,8 @@ def main() -> int:
             continue
         rows += [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
 
-    print(f"\nper-frame latency, median of {args.runs} runs, {args.threads} threads (ratio = eager / variant; >1 is faster)")
+    print(f"\nper-frame latency, median of {args.runs} runs, {args.threads} threads, "
+          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')} (ratio = eager / variant; >1 is faster)")
     eager = {(r["net"], r["w"], r["h"], r["batch"]): r["ms_per_frame"] for r in rows if r["variant"] == "eager"}
     print(f"{'net':5} {'size':>8} {'batch':>5} {'variant':>13} {'ms/frame':>9} {'x eager':>8} {'min ms':>7} "
           f"{'peak RSS MiB':>12} {'1st call s':>10}")

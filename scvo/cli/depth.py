@@ -62,7 +62,13 @@ def _frame_slice(text: str | None) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
     import sys
+
+    # torch's OpenMP threads spin while they wait by default; on cores shared with other work that
+    # made inference 3-8x slower (benches/bench_depth.py --omp-wait-policy). It must be set before
+    # torch loads; a value the user set wins.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
     from depth.folder_writer import write_depth_folder
     from depth.predictor import DepthPredictor
