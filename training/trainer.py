@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -213,6 +214,9 @@ class Trainer:
         if self.steps_per_epoch == 0:
             raise ValueError(f"{len(self.splits.train)} training snippets make no batch of {cfg.optim.batch_size}")
         self.val_loader = None
+        if cfg.optim.val_every and (self.splits.val is None or not len(self.splits.val)) and self.is_main:
+            warnings.warn(f"optim.val_every = {cfg.optim.val_every} but there is no validation split "
+                          f"(data.val_split = {cfg.data.val_split!r}): no validation, no best.ckpt", stacklevel=2)
         if self.splits.val is not None and len(self.splits.val) and self.is_main:
             # rank 0 validates alone (the others wait at a barrier): one process, no padding
             self.val_loader = make_loader(self.splits.val, cfg.optim.batch_size, shuffle=False, num_workers=0,

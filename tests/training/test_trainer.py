@@ -198,3 +198,21 @@ def test_v1_loss_goes_down_on_real_7scenes(shared_data, tmp_path):
     h = [x["total"] for x in result.history]
     assert h[-1] < 0.7 * h[0], h
     assert max(h[-4:]) < min(h[:2]), h
+
+
+def test_rng_state_roundtrip_and_per_sample_generators():
+    import random
+
+    import numpy as np
+
+    from training.rng import capture_rng_state, restore_rng_state, sample_generator, val_generator
+
+    state = capture_rng_state()
+    a = (random.random(), np.random.rand(), torch.rand(3))
+    restore_rng_state(state)
+    b = (random.random(), np.random.rand(), torch.rand(3))
+    assert a[0] == b[0] and a[1] == b[1] and torch.equal(a[2], b[2])
+    draw = lambda g: torch.randint(0, 10**9, (4,), generator=g)  # noqa: E731
+    assert torch.equal(draw(sample_generator(0, 1, 5)), draw(sample_generator(0, 1, 5)))
+    others = [sample_generator(0, 2, 5), sample_generator(0, 1, 6), sample_generator(1, 1, 5), val_generator(0, 5)]
+    assert all(not torch.equal(draw(sample_generator(0, 1, 5)), draw(g)) for g in others)
