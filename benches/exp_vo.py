@@ -238,7 +238,11 @@ def main() -> int:
     for part in args.only.split(","):
         t = time.perf_counter()
         fn = {"synth": exp_synth, "7scenes": exp_7scenes, "mono": exp_mono}[part.strip()]
-        results[part.strip()] = fn(args, out)
+        got = fn(args, out)
+        if part.strip() == "mono" and isinstance(results.get("mono"), dict):
+            results["mono"].update(got)  # one entry per sequence: keep the others' earlier runs
+        else:
+            results[part.strip()] = got
         print(f"  ({part.strip()}: {time.perf_counter() - t:.0f} s, load average {os.getloadavg()[0]:.1f})")
         results_file.write_text(json.dumps(results, indent=2, default=float))
     return 0

@@ -107,6 +107,10 @@ class EdgeConfig:
     information_inflation: float = 1.0
     trans_sigma_floor_ratio: float = 0.004  # x keyframe median depth
     rot_sigma_floor_deg: float = 0.15
+    # Monocular (Sim(3)): network depth is far less accurate than a sensor's, and information as
+    # large as the sensor floors allow made GTSAM's Sim(3) iSAM2 solve indeterminate on KITTI.
+    sim3_trans_sigma_floor_ratio: float = 0.02
+    sim3_rot_sigma_floor_deg: float = 0.5
     # An edge with no alignment behind it (tracking loss, PoseNet-only): these sigmas.
     weak_trans_sigma_ratio: float = 0.05
     weak_rot_sigma_deg: float = 3.0
@@ -122,6 +126,13 @@ class EdgeConfig:
     loop_align_max_rotation_deg: float = 45.0
     # Covisibility edges are accepted with the tracking thresholds plus this overlap.
     covisibility_min_valid_ratio: float = 0.3
+    # Sim(3) (monocular) edges: how keyframe depth units relate. "one": trust the network's scale
+    # consistency (SC-Depth's claim; odometry edges carry scale 1 with odometry_scale_sigma, loops
+    # move the scale, as in ORB-SLAM's Sim(3) graph). "depth_ratio": measured per edge (median ratio
+    # of the two keyframes' depths where they overlap); with the networks trained here it was biased
+    # (0.93-0.95 per keyframe on KITTI: the scale collapsed and iSAM2 became indeterminate).
+    sim3_edge_scale: Literal["depth_ratio", "one"] = "one"
+    sim3_scale_clamp: float = 1.25  # a measured ratio outside [1/c, c] is not believed (set to 1)
 
 
 @dataclass

@@ -26,10 +26,12 @@ def sigma_information(trans_sigma: float, rot_sigma_rad: float) -> np.ndarray:
     return np.diag([1.0 / rot_sigma_rad**2] * 3 + [1.0 / trans_sigma**2] * 3)
 
 
-def condition_information(information: np.ndarray, median_depth: float, cfg: EdgeConfig) -> np.ndarray:
+def condition_information(
+    information: np.ndarray, median_depth: float, cfg: EdgeConfig, sim3: bool = False
+) -> np.ndarray:
     """Inflate and floor the covariance of an alignment (see module docstring); returns a finite
     positive-definite 6x6 information. Directions the alignment did not constrain (eigenvalue ~0)
-    end up with a large but finite variance."""
+    end up with a large but finite variance. ``sim3``: the monocular floors (``EdgeConfig.sim3_*``)."""
     info = np.asarray(information, dtype=np.float64)
     if info.shape != (6, 6) or not np.all(np.isfinite(info)):
         raise ValueError(f"information must be a finite (6, 6) matrix, got shape {info.shape}")
@@ -37,8 +39,10 @@ def condition_information(information: np.ndarray, median_depth: float, cfg: Edg
     lam, V = np.linalg.eigh(info)
     lam = np.maximum(lam, 1e-9)  # unconstrained direction: variance 1e9 before the floor
     cov = (V / lam) @ V.T * float(cfg.information_inflation)
-    t_floor = float(cfg.trans_sigma_floor_ratio) * float(median_depth)
-    r_floor = np.radians(float(cfg.rot_sigma_floor_deg))
+    t_ratio = max(cfg.trans_sigma_floor_ratio, cfg.sim3_trans_sigma_floor_ratio) if sim3 else cfg.trans_sigma_floor_ratio
+    r_deg = max(cfg.rot_sigma_floor_deg, cfg.sim3_rot_sigma_floor_deg) if sim3 else cfg.rot_sigma_floor_deg
+    t_floor = float(t_ratio) * float(median_depth)
+    r_floor = np.radians(float(r_deg))
     cov = cov + np.diag([r_floor**2] * 3 + [t_floor**2] * 3)
     out = np.linalg.inv(cov)
     return 0.5 * (out + out.T)

@@ -192,17 +192,21 @@ class VisualOdometry:
             if self.cfg.pose == "posenet" and not weak:
                 return sigma_information(e.posenet_trans_sigma_ratio * median_depth, np.radians(e.posenet_rot_sigma_deg))
             return sigma_information(e.weak_trans_sigma_ratio * median_depth, np.radians(e.weak_rot_sigma_deg))
-        return condition_information(result.information, median_depth, e)
+        return condition_information(result.information, median_depth, e, self.use_sim3)
 
     def _add_edge(self, i: int, j: int, T_i_j: np.ndarray, info: np.ndarray, kind: str, scale_i_j: float) -> None:
         kw = {"scale_i_j": scale_i_j} if self.use_sim3 else {}
         self.graph.add_edge(i, j, T_i_j, info, kind=kind, **kw)
 
     def _scale_between(self, depth_i: np.ndarray, depth_j: np.ndarray, T_i_j: np.ndarray) -> float:
-        if not self.use_sim3:
+        """scale_i_j of a Sim(3) edge (1 in SE(3) mode); see ``EdgeConfig.sim3_edge_scale``."""
+        e = self.cfg.edges
+        if not self.use_sim3 or e.sim3_edge_scale == "one":
             return 1.0
         s, n = relative_depth_scale(depth_i, depth_j, invert_se3(T_i_j), self.K)
-        return s if n else 1.0
+        if not n or not (1.0 / e.sim3_scale_clamp <= s <= e.sim3_scale_clamp):
+            return 1.0
+        return s
 
     def _depth_for_alignment(self, depth: np.ndarray) -> np.ndarray | None:
         # network depth of two keyframes differs in units: photometric terms only
@@ -291,7 +295,7 @@ class VisualOdometry:
             if not (r.success and r.valid_ratio >= e.covisibility_min_valid_ratio):
                 continue
             s = self._scale_between(other.depth, depth, r.T_kf_cur)
-            info = condition_information(r.information, other.record.median_depth, e)
+            info = condition_information(r.information, other.record.median_depth, e, self.use_sim3)
             self._add_edge(oid, kf_id, r.T_kf_cur, info, "covisibility", s)
             self.covis_stats["accepted"] += 1
 
@@ -331,7 +335,7 @@ class VisualOdometry:
                 self.loop_stats["rejected"] += 1
                 continue
             s = self._scale_between(depth_c, depth, accepted.T_kf_cur)
-            info = condition_information(accepted.information, rec.median_depth, e)
+            info = condition_information(accepted.information, rec.median_depth, e, self.use_sim3)
             self._add_edge(cand, kf_id, accepted.T_kf_cur, info, "loop", s)
             self.loop_stats["accepted"] += 1
             self.logger.log_event(f"loop closure: keyframe {kf_id} (frame {self.n}) -> keyframe {cand} (similarity {sim:.2f})")

@@ -137,3 +137,13 @@ def test_network_descriptors_are_centred_after_calibration():
     assert min(raw[0] @ r for r in raw[1:]) > 0.8  # raw features: every place looks alike
     hits = nd.query(common + places[0] + 0.05 * rng.standard_normal(64), 10, 10.0)
     assert hits and hits[0][0] == 0  # centred: the revisited place is found
+
+
+def test_condition_information_uses_the_monocular_floors_in_sim3():
+    cfg = EdgeConfig(trans_sigma_floor_ratio=0.004, rot_sigma_floor_deg=0.15, sim3_trans_sigma_floor_ratio=0.02,
+                     sim3_rot_sigma_floor_deg=0.5, information_inflation=1.0)
+    huge = np.eye(6) * 1e12
+    se3_sig = np.sqrt(np.diag(np.linalg.inv(condition_information(huge, 0.5, cfg))))
+    sim3_sig = np.sqrt(np.diag(np.linalg.inv(condition_information(huge, 0.5, cfg, sim3=True))))
+    assert np.allclose(se3_sig, [np.radians(0.15)] * 3 + [0.002] * 3, rtol=1e-3)
+    assert np.allclose(sim3_sig, [np.radians(0.5)] * 3 + [0.01] * 3, rtol=1e-3)
