@@ -72,10 +72,12 @@ class DepthPredictor:
     benches/bench_depth.py). ``precision``: 'float32' (default, exact), or 'bfloat16' / 'float16'
     autocast (faster on CPUs with AMX/AVX512-BF16 and on GPUs; depth differs by ~0.3 % on average).
     ``batch_size`` bounds how many frames go through the network at once. ``backend``: 'torch'
-    (default) or 'onnxruntime' (CPU, float32: the nets are exported when the predictor is built,
-    which takes seconds; faster for PoseNet and much less hurt by other processes competing for the
-    cores, see benches/bench_depth.py; needs ``pip install 'scvo[export]'``). The predictor runs its
-    own copies of the networks: the caller's modules keep their mode and device.
+    (default) or 'onnxruntime' (CPU, float32; the nets are exported when the predictor is built,
+    which takes seconds; needs ``pip install 'scvo[export]'``). On shared cores set
+    ``OMP_WAIT_POLICY=PASSIVE`` before torch is imported: spinning OpenMP threads made torch 3-8x
+    slower under load, and with PASSIVE the torch default beat onnxruntime (benches/bench_depth.py).
+    The predictor runs its own copies of the networks: the caller's modules keep their mode and
+    device.
     """
 
     def __init__(
