@@ -300,9 +300,9 @@ class Trainer:
         pseudo = pseudo.to(dev, non_blocking=True) if pseudo is not None else None
         return tgt, refs, K, depth_tgt, depth_refs, T_ref_tgt, T_tgt_ref, pseudo
 
-    def _objective(self, inputs, loss_cfg, generators) -> tuple[torch.Tensor, dict[str, torch.Tensor], object]:
-        """(total, terms, first output) with the configured reduction; ``generators`` is one per
-        sample ("sample") or a single one ("batch")."""
+    def _objective(self, inputs, loss_cfg, generators):
+        """(total, terms, ObjectiveOutput(s)) with the configured reduction: ``generators`` is a list,
+        one per sample ("sample": a list of outputs comes back), or one generator ("batch": one output)."""
         tgt, refs, K, depth_tgt, depth_refs, T_ref_tgt, T_tgt_ref, pseudo = inputs
         if not isinstance(generators, list):
             out = compute_objective(tgt, refs, K, depth_tgt, depth_refs, T_ref_tgt, T_tgt_ref, pseudo, loss_cfg, generators)
