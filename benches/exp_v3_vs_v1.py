@@ -37,6 +37,8 @@ MODES = {
     "v3-no-lsr": ["--mode", "v3", "--no-lsr"],
     # not the paper's weights: DRR's ranking term 10x stronger (tests "DRR is too weak here")
     "v3-rank1": ["--mode", "v3", "--set", "loss.ranking_weight=1.0"],
+    # the paper's weights, but L_R on depth divided by its per-image mean (scale-invariant margin)
+    "v3-rank-mean": ["--mode", "v3", "--set", "loss.ranking_depth_normalisation=mean"],
 }
 
 

@@ -78,6 +78,10 @@ class LossConfig:
     old_ranking_tau: float = 0.03
     ranking_dynamic_pairs: int | None = None  # per image; None = every dynamic pixel once (released code)
     ranking_global_ratio: float = 0.1  # global random pairs per image, as a share of its pixels
+    # "none" (paper): the log-loss sees raw network depth, so its pull depends on the network's free
+    # depth scale (about 0.2 at initialisation, where the loss is nearly flat relative to L_P);
+    # "mean": each image's depth is divided by its mean first, which makes L_R scale-invariant
+    ranking_depth_normalisation: Literal["none", "mean"] = "none"
     # edge-aware relative normal loss
     ern_num_anchors: int = 10000  # edge anchors per image; 3 pairs each
     ern_min_distance: int = 3  # px, at the training resolution
@@ -100,6 +104,7 @@ class LossConfig:
             (self.ranking_tau > 0 and self.old_ranking_tau > 0, "ranking taus must be > 0"),
             (self.ranking_dynamic_pairs is None or self.ranking_dynamic_pairs >= 1, "ranking_dynamic_pairs must be >= 1 or null"),
             (0.0 <= self.ranking_global_ratio <= 1.0, "ranking_global_ratio must be in [0, 1]"),
+            (self.ranking_depth_normalisation in ("none", "mean"), "ranking_depth_normalisation must be 'none' or 'mean'"),
             (self.ern_num_anchors >= 1, "ern_num_anchors must be >= 1"),
             (1 <= self.ern_min_distance <= self.ern_max_distance, "need 1 <= ern_min_distance <= ern_max_distance"),
             (0.0 < self.ern_edge_threshold <= 1.0, "ern_edge_threshold must be in (0, 1]"),
@@ -266,7 +271,10 @@ def compute_objective(
             num_global = int(cfg.ranking_global_ratio * n)
             if num_global > 0:
                 pairs = pairs.cat(random_pairs(b, n, num_global, rank_gen, tgt.device))
-            p0, p1 = gather_pixels(depth_full, pairs.idx0)[:, 0], gather_pixels(depth_full, pairs.idx1)[:, 0]
+            ranked = depth_full
+            if cfg.ranking_depth_normalisation == "mean":
+                ranked = depth_full / depth_full.mean(dim=(1, 2, 3), keepdim=True)
+            p0, p1 = gather_pixels(ranked, pairs.idx0)[:, 0], gather_pixels(ranked, pairs.idx1)[:, 0]
             s0, s1 = gather_pixels(pseudo_depth_tgt, pairs.idx0)[:, 0], gather_pixels(pseudo_depth_tgt, pairs.idx1)[:, 0]
             if cfg.old_ranking_loss:
                 return old_ranking_loss(p0, p1, s0, s1, cfg.old_ranking_tau, pairs.valid)

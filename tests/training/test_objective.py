@@ -155,6 +155,21 @@ def test_reproducible_from_the_generator():
     assert torch.equal(a.terms["photo"], c.terms["photo"])  # no randomness in L_P
 
 
+def test_mean_normalised_ranking_ignores_the_networks_depth_scale():
+    batch = _batch()
+
+    def ranking(c, factor):
+        return _run(batch, c, seed=3, depth_tgt=batch["depth_tgt"] * factor, depth_refs=[d * factor for d in batch["depth_refs"]]).terms["ranking"]
+
+    # random sampling: scaling depth (not the poses) changes the warps, hence M_s and DRR's sample
+    raw1, raw10 = ranking(cfg(drr_random_sampling=True), 1.0), ranking(cfg(drr_random_sampling=True), 10.0)
+    assert abs(raw10 - raw1) > 0.5  # the paper's form: the depth scale alone changes L_R
+    c = cfg(ranking_depth_normalisation="mean", drr_random_sampling=True)
+    torch.testing.assert_close(ranking(c, 1.0), ranking(c, 10.0))
+    with pytest.raises(ValueError, match="ranking_depth_normalisation"):
+        LossConfig(ranking_depth_normalisation="median")
+
+
 def test_multi_scale_depth_is_upsampled_and_averaged():
     batch = _batch()
     half = lambda d: torch.nn.functional.avg_pool2d(d, 2)  # noqa: E731
