@@ -128,7 +128,9 @@ def diagnose(ckpt_path: Path, test_seq: Path, work: Path, args) -> dict:
     - M_s vs the true mover mask: share of the lowest-20 % M_s pixels (DRR's "dynamic" set) that lie
       on movers (precision), share of mover pixels in that set (recall), against the movers' share;
     - ordering agreement with GT of point pairs (dynamic-focused pairs as DRR draws them, and random
-      pairs), for the prediction and for the teacher, over pairs whose GT depths differ by > 15 %.
+      pairs), for the prediction and for the teacher, over pairs whose GT depths differ by > 15 %;
+    - depth bias on movers and on the static scene: per image the median of (s * pred / GT) over
+      mover (static) pixels, s = the image's median scaling as in eval-depth; < 1 means too near.
     """
     import dataclasses
 
@@ -155,7 +157,7 @@ def diagnose(ckpt_path: Path, test_seq: Path, work: Path, args) -> dict:
     dn, pn = ckpt.depth_net.eval(), ckpt.pose_net.eval()
     g = torch.Generator().manual_seed(0)
     stats = {"precision": [], "recall": [], "mover_share": [], "pred_dyn": [], "teacher_dyn": [], "pred_rand": [],
-             "teacher_rand": [], "dyn_pairs_on_movers": []}
+             "teacher_rand": [], "dyn_pairs_on_movers": [], "mover_bias": [], "static_bias": []}
     with torch.no_grad():
         for batch in loader:
             tgt, refs = batch["tgt"], [batch["refs"][:, i] for i in range(2)]
@@ -175,6 +177,13 @@ def diagnose(ckpt_path: Path, test_seq: Path, work: Path, args) -> dict:
             stats["precision"] += ((low & mv).sum(1) / k).tolist()
             stats["recall"] += ((low & mv).sum(1) / mv.sum(1).clamp(min=1)).tolist()
             stats["mover_share"] += (mv.sum(1) / n).tolist()
+            for i in range(b):
+                v, mi = valid[i, 0], mover[i, 0]
+                if (v & mi).any() and (v & ~mi).any():
+                    pred = depth[i, 0] * gt[i, 0][v].median() / depth[i, 0][v].median()
+                    rel = pred / gt[i, 0].clamp(min=1e-6)
+                    stats["mover_bias"].append(float(rel[v & mi].median()))
+                    stats["static_bias"].append(float(rel[v & ~mi].median()))
             for name, pairs in (("dyn", dynamic_focused_pairs(ms, 0.2, None, g)), ("rand", random_pairs(b, n, 4000, g))):
                 g0, g1 = gather_pixels(gt, pairs.idx0)[:, 0], gather_pixels(gt, pairs.idx1)[:, 0]
                 ok = (g0 > 0.1) & (g1 > 0.1)
@@ -264,11 +273,12 @@ def main() -> None:
     if diagnostics:
         print("\ndiagnostics on the held-out snippets (lowest 20 % of M_s = DRR's dynamic set):")
         print(f"{'model':<10} {'mover share':>11} {'M_s prec':>8} {'M_s recall':>10} {'DRR pairs on movers':>19} "
-              f"{'order ok (DRR pairs) pred/teacher':>33} {'order ok (random) pred/teacher':>30}")
+              f"{'order ok (DRR pairs) pred/teacher':>33} {'order ok (random) pred/teacher':>30} "
+              f"{'pred/GT movers':>14} {'pred/GT static':>14}")
         for mode, d in diagnostics.items():
             print(f"{mode:<10} {d['mover_share']:11.3f} {d['precision']:8.3f} {d['recall']:10.3f} "
                   f"{d['dyn_pairs_on_movers']:19.3f} {d['pred_dyn']:>21.3f}/{d['teacher_dyn']:.3f} "
-                  f"{d['pred_rand']:>24.3f}/{d['teacher_rand']:.3f}")
+                  f"{d['pred_rand']:>24.3f}/{d['teacher_rand']:.3f} {d['mover_bias']:14.3f} {d['static_bias']:14.3f}")
 
 
 if __name__ == "__main__":
