@@ -71,6 +71,13 @@ class TrackerConfig:
     max_velocity_change_ratio: float = 0.02
     max_velocity_change_deg: float = 2.0
     fine_levels: int = 2
+    # Pose mode "both": an alignment that moved this far from PoseNet's guess (depth ratio, degrees)
+    # is not trusted and PoseNet's pose is kept (status "posenet"): with a weak depth network direct
+    # alignment can settle in a wrong minimum many degrees away. 0 disables the check.
+    # Measured (benches/exp_vo.py mono): KITTI 07 21.5 -> 10.9 m, synthetic 9.2 -> 5.1 cm, 7-Scenes
+    # unchanged (15.0 cm, never triggered).
+    max_posenet_deviation_ratio: float = 0.1
+    max_posenet_deviation_deg: float = 3.0
     # Two candidate poses are compared by the share of keyframe pixels whose depth the frame
     # confirms within this signed D_diff (~2 % of the depth).
     agreement_ddiff: float = 0.01

@@ -597,6 +597,7 @@ class VisualOdometry:
             "frames_total": len(self.seq),
             "frames_tracked": n - self.frames_lost,
             "frames_lost": self.frames_lost,
+            "posenet_fallbacks": self.tracker.posenet_fallbacks,
             "lost_events": self.lost_events[:100],
             "keyframes": len(records),
             "keyframe_reasons": _count([r.reason for r in records]),

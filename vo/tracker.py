@@ -61,6 +61,7 @@ class Tracker:
         self.T_prev_cur_velocity = np.eye(4)  # last frame-to-frame motion
         self.prev_mask: np.ndarray | None = None
         self.consecutive_lost = 0
+        self.posenet_fallbacks = 0  # pose mode "both": alignments rejected for straying from PoseNet
         # Movers in the keyframe, voted by the frames tracked against it (``masks.kf``): a pixel
         # that later frames see *through* was a mover when the keyframe was taken.
         self.kf_votes: np.ndarray | None = None
@@ -132,6 +133,18 @@ class Tracker:
         if mode == "posenet":
             return [pn]
         return [pn, cv]
+
+    def _strays_from_posenet(self, T_kf_cur: np.ndarray, guesses) -> bool:
+        """Pose mode "both": is the alignment further from PoseNet's guess than the configured bounds?"""
+        c = self.cfg.tracker
+        if self.cfg.pose != "both" or guesses[0][0] != "posenet":
+            return False
+        if c.max_posenet_deviation_ratio <= 0 and c.max_posenet_deviation_deg <= 0:
+            return False
+        dt, dr = pose_error(T_kf_cur, guesses[0][1])
+        far_t = c.max_posenet_deviation_ratio > 0 and dt > c.max_posenet_deviation_ratio * self.median_depth
+        far_r = c.max_posenet_deviation_deg > 0 and dr > c.max_posenet_deviation_deg
+        return far_t or far_r
 
     def _plausible(self, T_kf_cur: np.ndarray) -> bool:
         """Frame-to-frame motion within the absolute bounds."""
@@ -215,6 +228,12 @@ class Tracker:
                     if r2.success and self._plausible(r2.T_kf_cur) and self._better(r2, r, depth):
                         accepted = TrackOutcome(r2.T_kf_cur, "ok", name, r2, attempts)
             break
+        if accepted is not None and self._strays_from_posenet(accepted.T_kf_cur, guesses):
+            self.posenet_fallbacks += 1
+            outcome = TrackOutcome(guesses[0][1].copy(), "posenet", "posenet", None, attempts)
+            self.consecutive_lost = 0
+            self._advance(outcome)
+            return outcome
         if accepted is None:
             name, T_init = guesses[0]
             outcome = TrackOutcome(T_init.copy(), "lost", name, last, attempts)

@@ -106,6 +106,27 @@ def test_garbage_frame_is_lost_with_a_finite_pose_then_tracking_resumes(world):
     assert pose_error(out.T_kf_cur, step @ step @ step)[0] < 3e-3
 
 
+@pytest.mark.parametrize("bound_deg, expect", [(1.5, "posenet"), (6.0, "ok"), (0.0, "ok")])
+def test_alignment_straying_from_posenet_keeps_posenet(world, bound_deg, expect):
+    """Pose mode both: an alignment that ends further from PoseNet's guess than the bound is not
+    trusted (PoseNet's pose is kept); within the bound, or with the check off (0), it refines."""
+    T0 = world[0].T_world_cam[0]
+    T_kf_cur = se3((1.0, -2.0, 0.5), (0.03, -0.01, 0.02))
+    c = cfg(pose="both")
+    c = dataclasses.replace(c, tracker=dataclasses.replace(c.tracker, max_posenet_deviation_deg=bound_deg,
+                                                           max_posenet_deviation_ratio=0.0))
+    t, _ = tracker_at(world, T0, c)
+    pn = T_kf_cur @ se3((0.0, 2.5, 0.0))  # PoseNet 2.5 deg off
+    cur = render(world, T0 @ T_kf_cur)
+    out = t.track(cur.rgb, cur.depth, pn)
+    assert out.status == expect
+    if expect == "posenet":
+        assert np.allclose(out.T_kf_cur, pn) and t.posenet_fallbacks == 1 and not out.lost
+    else:
+        dt, dr = pose_error(out.T_kf_cur, T_kf_cur)
+        assert dt < 3e-3 and dr < 0.2 and t.posenet_fallbacks == 0
+
+
 def test_implausible_motion_is_rejected(world):
     c = cfg()
     c = dataclasses.replace(c, tracker=dataclasses.replace(c.tracker, max_frame_translation_ratio=0.001))
