@@ -67,7 +67,8 @@ class TrackerConfig:
     max_frame_rotation_deg: float = 20.0
     # A result this far from the guess it started at (same units) may be a wrong local minimum:
     # it is aligned again on the finest ``fine_levels`` pyramid levels only, from the same guess,
-    # and the result with more inliers kept.
+    # and the result more keyframe points agree with is kept (``agreement_ddiff``; inlier ratio
+    # when the frame has no depth).
     max_velocity_change_ratio: float = 0.02
     max_velocity_change_deg: float = 2.0
     fine_levels: int = 2

@@ -160,7 +160,6 @@ class VisualOdometry:
         self.lost_events: list[dict] = []
         self.loop_stats = {"candidates": 0, "accepted": 0, "rejected": 0}
         self.covis_stats = {"tried": 0, "accepted": 0}
-        self.prev_image: np.ndarray | None = None
         self.prev: dict | None = None  # the previous frame and how it was tracked (rescue keyframes)
         self.kf_id: int | None = None  # current keyframe
         self.frames_since_kf = 0
@@ -348,17 +347,10 @@ class VisualOdometry:
         """The aligner for loop verification: it may start far from the answer (drift, or identity),
         so its divergence gates are wider; acceptance is then judged by ``EdgeConfig.loop_*``."""
         e, a = self.cfg.edges, self.run_cfg.align
-        direct = dataclasses.replace(
-            a.direct,
-            max_translation_change=e.loop_align_max_change_ratio * median_depth,
-            max_rotation_change_deg=e.loop_align_max_rotation_deg,
-        )
-        o3d = dataclasses.replace(
-            a.open3d,
-            max_translation_change=e.loop_align_max_change_ratio * median_depth,
-            max_rotation_change_deg=e.loop_align_max_rotation_deg,
-        )
-        return dataclasses.replace(a, direct=direct, open3d=o3d)
+        gates = {"max_translation_change": e.loop_align_max_change_ratio * median_depth,
+                 "max_rotation_change_deg": e.loop_align_max_rotation_deg}
+        return dataclasses.replace(a, direct=dataclasses.replace(a.direct, **gates),
+                                   open3d=dataclasses.replace(a.open3d, **gates))
 
     def _live_integrate(self, kf_id: int) -> None:
         with self.timer.stage("fusion"):
@@ -389,7 +381,7 @@ class VisualOdometry:
             T_prev_cur_pn = None
             if self.predictor is not None and self.cfg.pose in ("posenet", "both"):
                 with self.timer.stage("posenet"):
-                    T_prev_cur_pn = self.predictor.predict_pose(image, self.prev_image)
+                    T_prev_cur_pn = self.predictor.predict_pose(image, self.prev["frame"].image)
             outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
             self.frames_since_kf += 1
             if outcome.lost and self._rescue_keyframe():
@@ -434,7 +426,6 @@ class VisualOdometry:
         if self.logger.enabled:
             with self.timer.stage("logging"):
                 self._log_frame(frame, T_world_cur, mask_cur)
-        self.prev_image = image
         self.prev = {"frame": frame, "depth": depth_sensor, "T_kf": T_kf_cur, "kf": kf, "status": status,
                      "result": result, "mask": mask_cur}
         self.n += 1

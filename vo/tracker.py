@@ -209,7 +209,7 @@ class Tracker:
         accepted: TrackOutcome | None = None
         last: AlignResult | None = None
         attempts = 0
-        for k, (name, T_init) in enumerate(tries):
+        for name, T_init in tries:
             with _maybe(timer, "align"):
                 r = self.aligner.align(image, depth, T_init, exclude_mask=self.prev_mask)
             attempts += 1
