@@ -20,7 +20,7 @@ Output layout (other parts of scvo rely on it exactly)::
       scene_static.ply       triangle mesh of the static scene (world frame, metres)
       movers.ply             points on the movers' surfaces at every frame's pose (their swept volume)
       movers.txt             per frame and mover: "timestamp mover_id tx ty tz qx qy qz qw" (T_world_mover)
-      synth_config.yaml      the SynthConfig used (depth.config.save_config); load_config reproduces it
+      synth_config.yaml      the SynthConfig used (scvo_base.config.save_config); load_config reproduces it
 
 World frame: z up, floor at z = 0, room centred on the origin. Camera frame: OpenCV (x right, y
 down, z forward); depth is z.

@@ -157,7 +157,7 @@ def generate_sequence(
     import yaml
     from tqdm import tqdm
 
-    from depth.config import save_config
+    from scvo_base.config import save_config
     from sequences.trajectory import Trajectory, format_tum_line, write_tum_trajectory
 
     cfg = SynthConfig() if cfg is None else cfg

@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from depth import geometry
-from depth.config import load_config
+from scvo_base.config import load_config
 from sequences.synth import DEPTH_SCALE, SynthConfig, build_world, generate_sequence
 from sequences.trajectory import poses_from_tum_rows, read_tum_trajectory
 
