@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 
 from vo.align.pyramid import depth_pyramid, intrinsics_pyramid
+from vo.geometry import backproject_pixels, project, reproject_depth, sample_nearest, transform_points
 
 
 @dataclass
@@ -93,10 +94,6 @@ def signed_depth_difference(
 ) -> np.ndarray:
     """Signed D_diff (H, W) float32 of frame a's pixels against frame b (module docstring);
     NaN where a has no depth, the point leaves b's image, or b has no depth there."""
-    import torch
-
-    from depth.geometry import reproject, sample
-
     cfg = cfg or DynamicMaskConfig()
     da = _depth(depth_a, cfg, "signed_depth_difference: depth_a")
     db = _depth(depth_b, cfg, "signed_depth_difference: depth_b")
@@ -105,16 +102,10 @@ def signed_depth_difference(
     # Nearest surface of b in a small window: at a depth edge the nearer side wins (never "see-through").
     db_min = cv2.erode(np.where(db > 0, db, np.float32(np.inf)), np.ones((cfg.edge_window_px,) * 2, np.uint8))
     db_min = np.where(np.isfinite(db_min), db_min, np.float32(0))
-    with torch.no_grad():
-        r = reproject(
-            torch.from_numpy(da)[None, None],
-            torch.as_tensor(np.asarray(T_b_a, dtype=np.float32))[None],
-            torch.as_tensor(np.asarray(K, dtype=np.float32)),
-        )
-        db_at = sample(torch.from_numpy(db_min)[None, None], r.grid, mode="nearest")[0, 0].numpy()
-        z = r.depth_in_ref[0, 0].numpy()
-        valid = r.valid[0, 0].numpy() > 0
-    ok = valid & (da > 0) & (db_at > 0)
+    r = reproject_depth(da, T_b_a, K)
+    db_at = sample_nearest(db_min, r.u, r.v, r.valid)
+    z = r.z
+    ok = r.valid & (da > 0) & (db_at > 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         s = (db_at - z) / (db_at + z)
     return np.where(ok, s, np.nan).astype(np.float32)
@@ -156,13 +147,9 @@ def warp_mask(mask_a: np.ndarray, depth_a: np.ndarray, T_b_a: np.ndarray, K: np.
     vv, uu = np.nonzero(mask_a & (depth_a > 0))
     out = np.zeros((h, w), np.uint8)
     if len(uu):
-        z = depth_a[vv, uu].astype(np.float64)
-        X = np.stack([(uu - K[0, 2]) / K[0, 0] * z, (vv - K[1, 2]) / K[1, 1] * z, z], 1)
-        Y = X @ np.asarray(T_b_a)[:3, :3].T + np.asarray(T_b_a)[:3, 3]
-        front = Y[:, 2] > 1e-3
-        Y = Y[front]
-        u = np.rint(K[0, 0] * Y[:, 0] / Y[:, 2] + K[0, 2]).astype(np.int64)
-        v = np.rint(K[1, 1] * Y[:, 1] / Y[:, 2] + K[1, 2]).astype(np.int64)
+        Y = transform_points(T_b_a, backproject_pixels(uu, vv, depth_a[vv, uu], K))
+        u, v, z = project(Y[Y[:, 2] > 1e-3], K)
+        u, v = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
         ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
         out[v[ok], u[ok]] = 1
     # forward splatting leaves holes where the view stretches: close them
@@ -174,7 +161,8 @@ def _upsample(x: np.ndarray, shape: tuple[int, int], scale: int) -> np.ndarray:
     padded with the edge to ``shape`` (the pyramid cropped odd rows/columns)."""
     if scale == 1:
         return x
-    up = np.repeat(np.repeat(x, scale, axis=0), scale, axis=1)
+    src = x.view(np.uint8) if x.dtype == bool else x
+    up = cv2.resize(src, (x.shape[1] * scale, x.shape[0] * scale), interpolation=cv2.INTER_NEAREST).view(x.dtype)
     h, w = shape
     return np.pad(up, ((0, h - up.shape[0]), (0, w - up.shape[1])), mode="edge")
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from vo.config import EdgeConfig
+from vo.geometry import reproject_depth, sample_nearest
 
 
 def sigma_information(trans_sigma: float, rot_sigma_rad: float) -> np.ndarray:
@@ -55,25 +56,16 @@ def relative_depth_scale(
 
     ``T_j_i`` maps points of i (in i's units) into j's camera (translation in i's units).
     """
-    import torch
-
-    from depth.geometry import reproject, sample
-
     di = np.asarray(depth_i, dtype=np.float32)
     dj = np.asarray(depth_j, dtype=np.float32)
     if di.shape != dj.shape or di.ndim != 2:
         raise ValueError(f"relative_depth_scale: depths must be (H, W) of one size, got {di.shape} and {dj.shape}")
     di = np.where(np.isfinite(di) & (di > 0), di, np.float32(0))
     dj = np.where(np.isfinite(dj) & (dj > 0), dj, np.float32(0))
-    with torch.no_grad():
-        r = reproject(
-            torch.from_numpy(di)[None, None],
-            torch.as_tensor(np.asarray(T_j_i, dtype=np.float32))[None],
-            torch.as_tensor(np.asarray(K, dtype=np.float32)),
-        )
-        dj_at = sample(torch.from_numpy(dj)[None, None], r.grid, mode="nearest")[0, 0].numpy()
-        z = r.depth_in_ref[0, 0].numpy()
-        ok = (r.valid[0, 0].numpy() > 0) & (di > 0) & (dj_at > 0)
+    r = reproject_depth(di, T_j_i, K)
+    dj_at = sample_nearest(dj, r.u, r.v, r.valid)
+    z = r.z
+    ok = r.valid & (di > 0) & (dj_at > 0)
     n = int(ok.sum())
     if n < min_points:
         return 1.0, 0

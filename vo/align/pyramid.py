@@ -2,7 +2,7 @@
 
 Pixel centres are integer coordinates (``depth.geometry``). Each level halves the image with a 2x2
 box filter (cv2.INTER_AREA at exactly 0.5), so level l's pixel i covers pixels 2i, 2i+1 of level l-1
-and K follows ``depth.geometry.scale_intrinsics(K, 0.5, 0.5)`` exactly: u' = (u + 0.5)/2 - 0.5.
+and K follows ``scvo_base.intrinsics.scale_intrinsics(K, 0.5, 0.5)`` exactly: u' = (u + 0.5)/2 - 0.5.
 (cv2.pyrDown would instead put pixel i at 2i: a different K, a classic half-pixel bug.)
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from depth.geometry import scale_intrinsics
+from scvo_base.intrinsics import scale_intrinsics
 
 
 def to_gray(image: np.ndarray, where: str = "image") -> np.ndarray:
