@@ -33,6 +33,7 @@ from vo.loop_closure import LoopClosureConfig, LoopClosureDetector, thumbnail_de
 from vo.map_eval import evaluate_map  # noqa: E402
 from vo.pose_graph import PoseGraph, PoseGraphConfig  # noqa: E402
 from vo.rerun_log import RerunLogConfig, RerunLogger  # noqa: E402
+from tests.se3_helpers import inv, se3  # noqa: E402  (one copy for tests and benches)
 
 SHARED = Path(os.environ.get("SCVO_SHARED_DATA", REPO.parent / "shared" / "data"))
 
@@ -45,20 +46,6 @@ def rss_mb() -> tuple[float, float]:
             k, v = line.split(":")
             vals[k] = float(v.split()[0]) / 1024
     return vals["VmRSS"], vals["VmHWM"]
-
-
-def se3(rotvec, t):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
-    T[:3, 3] = t
-    return T
-
-
-def inv(T):
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
 
 
 # --- pose graph -------------------------------------------------------------------------------

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from scvo_base.intrinsics import scale_intrinsics  # noqa: F401  (re-exported: depth.geometry.scale_intrinsics)
+
 _EPS = 1e-7
 
 
@@ -223,18 +225,3 @@ def normals_from_points(points: torch.Tensor) -> torch.Tensor:
 def depth_to_normals(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Unit surface normals (B, 3, H, W) of a depth map (B, 1, H, W) with intrinsics K."""
     return normals_from_points(backproject(depth, K))
-
-
-# --- intrinsics -----------------------------------------------------------------------------------
-
-
-def scale_intrinsics(K, sx: float, sy: float):
-    """K for an image resized by (sx, sy) with pixel centres aligned (as cv2.resize/interpolate do):
-    u' = (u + 0.5) * sx - 0.5. Works on numpy arrays and tensors, (3, 3) or (B, 3, 3)."""
-    K2 = K.clone() if isinstance(K, torch.Tensor) else K.copy()
-    K2[..., 0, 0] = K[..., 0, 0] * sx
-    K2[..., 0, 1] = K[..., 0, 1] * sx
-    K2[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
-    K2[..., 1, 1] = K[..., 1, 1] * sy
-    K2[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
-    return K2

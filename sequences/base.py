@@ -26,6 +26,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
+from scvo_base.jsonio import jsonable
 from sequences.camera import Sensor
 from sequences.errors import SequenceError
 from sequences.frame import Frame
@@ -540,24 +541,10 @@ class Sequence:
             **index.info,
             **index.images.describe(),
         }
-        return _jsonable(out)
+        return jsonable(out)
 
     def __repr__(self) -> str:
         return (
             f"Sequence({self.format}, {str(self.path)!r}, {len(self)} frames, {self.size[0]}x{self.size[1]}, "
             f"depth={self.has_depth}, gt={self.ground_truth is not None})"
         )
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, Path):
-        return str(x)
-    return x

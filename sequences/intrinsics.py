@@ -2,9 +2,8 @@
 
 Pixel convention (same as ``depth.geometry``): integer coordinates are pixel *centres*. Resizing
 by (sx, sy) maps u to (u + 0.5)·sx − 0.5, so cx' = (cx + 0.5)·sx − 0.5 and fx' = fx·sx; cropping
-at (x0, y0) shifts cx, cy by −x0, −y0. This module is numpy-only: ``sequences`` must not import
-``depth``, so ``scale_intrinsics`` repeats ``depth.geometry.scale_intrinsics`` (a test checks they
-agree).
+at (x0, y0) shifts cx, cy by −x0, −y0. This module is numpy-only; ``scale_intrinsics`` is the one
+implementation in ``scvo_base.intrinsics`` (``depth.geometry`` re-exports the same function).
 """
 
 from __future__ import annotations
@@ -18,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scvo_base.intrinsics import scale_intrinsics  # noqa: F401  (re-exported: sequences.intrinsics.scale_intrinsics)
 from sequences.errors import SequenceError
 
 
@@ -154,17 +154,6 @@ def as_transform(value, where: str) -> np.ndarray:
 
 
 # --- resizing and cropping -------------------------------------------------------------------------
-
-
-def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
-    """K for an image resized by (sx, sy) with pixel centres aligned: u' = (u + 0.5)·sx − 0.5."""
-    K2 = np.array(K, dtype=np.float64, copy=True)
-    K2[..., 0, 0] = K[..., 0, 0] * sx
-    K2[..., 0, 1] = K[..., 0, 1] * sx
-    K2[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
-    K2[..., 1, 1] = K[..., 1, 1] * sy
-    K2[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
-    return K2
 
 
 def crop_intrinsics(K: np.ndarray, x0: int, y0: int) -> np.ndarray:

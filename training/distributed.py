@@ -95,14 +95,6 @@ def all_reduce_mean(x: torch.Tensor) -> torch.Tensor:
     return y / dist.get_world_size()
 
 
-def all_reduce_max(x: torch.Tensor) -> torch.Tensor:
-    if not is_distributed():
-        return x
-    y = x.detach().clone()
-    dist.all_reduce(y, op=dist.ReduceOp.MAX)
-    return y
-
-
 def broadcast_object(obj, src: int = 0):
     if not is_distributed():
         return obj

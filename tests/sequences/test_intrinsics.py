@@ -11,13 +11,12 @@ from sequences import intrinsics as intr
 K_ASYM = np.array([[612.3, 0.0, 301.7], [0.0, 587.9, 251.2], [0.0, 0.0, 1.0]])
 
 
-def test_scale_intrinsics_agrees_with_depth_geometry():
+def test_scale_intrinsics_is_the_one_in_depth_geometry():
+    assert intr.scale_intrinsics is geometry.scale_intrinsics  # one implementation (scvo_base.intrinsics)
     for sx, sy in [(0.5, 0.5), (320 / 640, 256 / 480), (1.7, 0.3)]:
         ours = intr.scale_intrinsics(K_ASYM, sx, sy)
         ref = geometry.scale_intrinsics(torch.tensor(K_ASYM), sx, sy).numpy()
         np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-12)
-        ref_np = geometry.scale_intrinsics(K_ASYM.copy(), sx, sy)
-        np.testing.assert_allclose(ours, ref_np, rtol=0, atol=1e-12)
     batch = np.stack([K_ASYM, 2 * K_ASYM])
     batch[1, 2] = [0, 0, 1]
     np.testing.assert_allclose(intr.scale_intrinsics(batch, 0.5, 0.25)[1], intr.scale_intrinsics(batch[1], 0.5, 0.25))

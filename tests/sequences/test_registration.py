@@ -3,22 +3,15 @@
 import cv2
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from sequences import open_sequence
 from sequences.intrinsics import K_from_params
 from sequences.registration import DepthRegistration
+from se3_helpers import se3 as _T
 
 K_DEPTH = K_from_params(290.0, 281.0, 83.3, 61.7)  # asymmetric on purpose
 K_RGB = K_from_params(251.0, 262.0, 79.1, 57.4)
 SIZE = (160, 120)
-
-
-def _T(rotvec, t):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
-    T[:3, 3] = t
-    return T
 
 
 def _plane_depth(K, size, n, d):

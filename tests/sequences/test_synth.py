@@ -17,12 +17,12 @@ import pytest
 import torch
 import yaml
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from depth import geometry
 from scvo_base.config import load_config
 from sequences.synth import DEPTH_SCALE, SynthConfig, build_world, generate_sequence
 from sequences.trajectory import poses_from_tum_rows, read_tum_trajectory
+from se3_helpers import se3_deg
 
 CFG = SynthConfig(frames=24, width=128, height=96, movers=2, seed=1)
 
@@ -163,10 +163,7 @@ def _consistency(seq: Written, i: int, j: int, dT=np.eye(4), K_proj=None, movers
 
 
 def _perturbation(t=(0, 0, 0), rot_deg=(0, 0, 0)) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.deg2rad(rot_deg)).as_matrix()
-    T[:3, 3] = t
-    return T
+    return se3_deg(rot_deg, t)
 
 
 @pytest.mark.parametrize("gap", [1, 4, 12])

@@ -4,7 +4,7 @@ and the data config (presets, size validation, YAML round trip)."""
 import numpy as np
 import pytest
 
-from depth.config import apply_overrides, config_from_dict, config_to_dict, load_config, save_config
+from scvo_base.config import apply_overrides, config_from_dict, config_to_dict, load_config, save_config
 from training.data.config import PRESETS, DataConfig, SequenceSpec, check_size, preset_size
 from training.data.snippets import snippet_frames, snippet_index, snippet_targets
 from training.data.split import range_split, sequence_split

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+from se3_helpers import se3_deg
 
 H, W = 240, 320
 # Asymmetric on purpose: fx != fy and an off-centre principal point catch transposed conventions.
@@ -34,11 +34,7 @@ def texture(P: np.ndarray) -> np.ndarray:
     return np.clip(t, 0.05, 0.95)
 
 
-def pose(rotvec_deg, t) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
-    T[:3, 3] = t
-    return T
+pose = se3_deg  # pose(rotvec_deg, t) -> 4x4
 
 
 @dataclass

@@ -3,7 +3,6 @@
 import gtsam
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from vo.align.result import (
     AlignResult,
@@ -14,13 +13,7 @@ from vo.align.result import (
     pose_error,
     se3_retract,
 )
-
-
-def _pose(rotvec, t):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
-    T[:3, 3] = t
-    return T
+from se3_helpers import se3 as _pose
 
 
 T_MEAS = _pose([0.3, -0.5, 0.2], [0.4, -0.1, 0.25])

@@ -2,17 +2,10 @@
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from vo.config import KeyframeConfig
 from vo.keyframes import Keyframe, KeyframeStore, keyframe_reason, median_valid_depth, pack_mask
-
-
-def se3(rotvec_deg=(0, 0, 0), t=(0, 0, 0)):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
-    T[:3, 3] = t
-    return T
+from se3_helpers import se3_deg as se3
 
 
 CFG = KeyframeConfig(max_translation_ratio=0.1, max_rotation_deg=10, min_valid_ratio=0.5, min_inlier_ratio=0.6,

@@ -5,7 +5,6 @@ import gtsam
 import numpy as np
 import pytest
 import torch
-from scipy.spatial.transform import Rotation
 
 from depth.geometry import backproject, project, transform_points
 from vo.config import EdgeConfig
@@ -14,15 +13,9 @@ from vo.loop_closure import LoopClosureConfig, LoopClosureDetector
 from vo.descriptors import NetworkDescriptors
 from vo.poses import compose_world, relative_in_units
 from vo.pose_graph import PoseGraph, PoseGraphConfig
+from se3_helpers import se3_deg as se3
 
 K = np.array([[120.0, 0, 78.3], [0, 118.0, 61.1], [0, 0, 1]])  # asymmetric on purpose
-
-
-def se3(rotvec_deg=(0, 0, 0), t=(0, 0, 0)):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
-    T[:3, 3] = t
-    return T
 
 
 def test_sigma_information_is_gtsam_ordered():

@@ -6,20 +6,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from vo.pose_graph import GraphEdge, PoseGraph, PoseGraphConfig, reexpress_non_keyframes
-
-
-def se3(rotvec=(0, 0, 0), t=(0, 0, 0)) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
-    T[:3, 3] = t
-    return T
-
-
-def inv(T):
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
+from se3_helpers import inv, se3
 
 
 def circle_trajectory(n=40, radius=2.0) -> np.ndarray:

@@ -6,20 +6,13 @@ import dataclasses
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from sequences.synth import SynthConfig, build_world
 from vo.align.result import invert_se3, pose_error
 from vo.config import VOConfig
 from vo.keyframes import median_valid_depth
 from vo.tracker import Tracker, orthonormalized
-
-
-def se3(rotvec_deg=(0, 0, 0), t=(0, 0, 0)):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
-    T[:3, 3] = t
-    return T
+from se3_helpers import se3_deg as se3
 
 
 @pytest.fixture(scope="module")
