@@ -20,6 +20,7 @@ Per frame, ``Tracker.track`` returns the current frame's pose relative to the cu
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from dataclasses import dataclass
 
@@ -47,6 +48,9 @@ class TrackOutcome:
         return self.status == "lost"
 
 
+_KEEP = object()  # set_keyframe: keep the previous frame's mask
+
+
 class Tracker:
     """Holds the current keyframe's aligner and the motion state (previous frame relative to it)."""
 
@@ -54,7 +58,9 @@ class Tracker:
         self.cfg = cfg
         self.mask_cfg = mask_cfg or cfg.mask
         self.aligner = make_aligner(cfg.align)
+        self.kf_image: np.ndarray | None = None
         self.kf_depth: np.ndarray | None = None
+        self.kf_exclude: np.ndarray | None = None  # keyframe pixels left out of its reference
         self.K: np.ndarray | None = None
         self.median_depth = 1.0
         self.T_kf_prev = np.eye(4)  # previous frame in the keyframe
@@ -78,10 +84,14 @@ class Tracker:
         exclude_mask: np.ndarray | None = None,
         T_newkf_prev: np.ndarray | None = None,
         aligner=None,
+        prev_mask=_KEEP,
     ) -> None:
         """Track against a new keyframe from now on. ``T_newkf_prev``: the previous frame's pose in
         the new keyframe (identity when the new keyframe *is* the previous frame, the usual case).
-        ``aligner``: one already prepared for this keyframe (else it is prepared here)."""
+        ``aligner``: one already prepared for this keyframe (else it is prepared here).
+        ``prev_mask``: movers in the previous frame, excluded from the next alignment (default: the
+        mask the last tracked frame found; a rescue keyframe made from an earlier frame passes its
+        mask). A new keyframe ends a tracking loss (``consecutive_lost`` = 0)."""
         if aligner is None:
             aligner = make_aligner(self.cfg.align)
             aligner.set_keyframe(image, depth, K, exclude_mask)
@@ -94,6 +104,9 @@ class Tracker:
         self.T_kf_prev = np.eye(4) if T_newkf_prev is None else np.asarray(T_newkf_prev, dtype=np.float64)
         self.kf_votes = None
         self.kf_checks = 0
+        self.consecutive_lost = 0
+        if prev_mask is not _KEEP:
+            self.prev_mask = prev_mask
 
     def _update_reference(self, timer) -> None:
         """Re-prepare the keyframe without the movers later frames found in it (the keyframe's
@@ -300,13 +313,5 @@ def _scale_motion(T: np.ndarray, f: float) -> np.ndarray:
     return out
 
 
-class _Null:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-
 def _maybe(timer, name: str):
-    return timer.stage(name) if timer is not None else _Null()
+    return timer.stage(name) if timer is not None else contextlib.nullcontext()

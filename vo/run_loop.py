@@ -1,0 +1,411 @@
+"""The VO loop: frames in, an optimised trajectory, a map and metrics out.
+
+``run_vo(sequence, cfg, out_dir, predictor=None, progress=True) -> VOResult`` (``scvo run`` is a
+thin wrapper). Per frame (``VisualOdometry.process``):
+
+1. read (any ``sequences.open_sequence`` format; the Sequence resizes to the processing size, K follows);
+2. initial pose: PoseNet ``T_prev_cur`` when the pose mode uses it, else constant velocity;
+3. tracking against the current keyframe (``vo.tracker.Tracker``: dense direct alignment, the
+   moving-object mask, tracking-quality checks); a lost frame keeps a finite pose and repeated
+   losses start a new keyframe, re-anchored by a weak edge and by alignment against recent
+   keyframes; a frame lost right after a good one makes that one a keyframe ("rescue");
+4. keyframe decision (motion / overlap / inliers, ``vo.keyframes``); a new keyframe gets DepthNet
+   (monocular) or the sensor depth and its edges (``vo.keyframing.KeyframeGraph``);
+5. live TSDF fusion of keyframes a few keyframes late (``vo.mapping.LiveMap``, for rerun's map),
+   rerun logging (``vo.live_view``).
+
+At the end (``finish``, also after Ctrl-C): a full Levenberg-Marquardt pass, non-keyframe poses
+re-expressed against their optimised keyframes, ``trajectory.txt`` rewritten atomically, the map
+re-fused from every keyframe with its final pose and mask (``vo.mapping.fuse_keyframes``), then
+metrics, evaluation and plots (``vo.report``) and the rerun recording. Files: ``vo.outputs``.
+
+The tracker (``make_tracker``) is the one stage a different method can replace (e.g. a
+monocular flow tracker); the loop uses only this interface of it:
+``track(image, depth | None, T_prev_cur_posenet | None, timer) -> vo.tracker.TrackOutcome``,
+``set_keyframe(image, depth, K, median_depth, exclude_mask, aligner=, prev_mask=)``,
+``keyframe_mover_votes() -> mask | None``, and the read-only ``consecutive_lost``,
+``median_depth``, ``posenet_fallbacks``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from typing import Callable
+
+import numpy as np
+
+from scvo_base.config import save_config
+from sequences.trajectory import Trajectory, TumTrajectoryWriter, write_tum_trajectory
+from vo import outputs, report
+from vo.config import VOConfig
+from vo.interrupt import DeferredInterrupt
+from vo.keyframes import keyframe_reason
+from vo.keyframing import KeyframeGraph, NewKeyframe
+from vo.live_view import LiveView
+from vo.mapping import LiveMap, fuse_keyframes, write_map
+from vo.pose_graph import reexpress_non_keyframes
+from vo.rerun_log import RerunLogger
+from vo.state import FrameRecord, PreviousFrame, RunStats, VOResult
+from vo.timing import StageTimer
+from vo.tracker import Tracker
+
+
+def stage_configs(cfg: VOConfig, predictor):
+    """(configuration the stages run with, loop-closure config, fusion config) for this mode."""
+    align_cfg, mask_cfg, graph_cfg, fusion_cfg = cfg.align, cfg.mask, cfg.graph, cfg.tsdf
+    if cfg.monocular:
+        mc = predictor.model_config
+        align_cfg = dataclasses.replace(
+            cfg.align,
+            direct=dataclasses.replace(
+                cfg.align.direct,
+                min_depth=mc.min_depth,
+                max_depth=mc.max_depth,
+                max_geometric_median=cfg.net.max_geometric_median,
+            ),
+        )
+        mask_cfg = dataclasses.replace(
+            cfg.mask, ddiff_threshold=cfg.net.ddiff_threshold, min_depth=mc.min_depth, max_depth=mc.max_depth
+        )
+        graph_cfg = dataclasses.replace(cfg.graph, use_sim3=True)  # monocular scale drifts
+        fusion_cfg = cfg.net.fusion
+    loop_cfg = cfg.loops
+    if cfg.descriptor.kind == "network":
+        loop_cfg = dataclasses.replace(cfg.loops, similarity_threshold=cfg.descriptor.network_similarity_threshold)
+    run_cfg = dataclasses.replace(cfg, align=align_cfg, mask=mask_cfg, graph=graph_cfg)
+    return run_cfg, loop_cfg, fusion_cfg
+
+
+def make_tracker(cfg: VOConfig, predictor=None):
+    """The frame tracker the loop uses (interface: module docstring). ``cfg``: the stage
+    configuration (``stage_configs``). Direct alignment against the keyframe (``vo.tracker``)."""
+    return Tracker(cfg)
+
+
+class VisualOdometry:
+    """State of one VO run; ``process(frame)`` per frame, then ``finish()``."""
+
+    def __init__(
+        self,
+        sequence,
+        cfg: VOConfig,
+        out_dir: str | os.PathLike,
+        predictor=None,
+        rerun: tuple[str, str | None] = ("off", None),
+        progress: bool = False,
+    ):
+        cfg = cfg.resolve(sequence.has_depth, str(sequence.path), has_network=predictor is not None)
+        if cfg.needs_network and predictor is None:
+            raise ValueError("this configuration needs a DepthPredictor (monocular mode needs --checkpoint)")
+        if cfg.needs_network and cfg.pose in ("posenet", "both") and getattr(predictor, "pose_net", None) is None:
+            raise ValueError(f"pose '{cfg.pose}' needs a checkpoint with a PoseNet")
+        self.seq = sequence
+        self.cfg = cfg
+        self.predictor = predictor
+        self.progress = progress
+        self.rerun = rerun
+        self.out = outputs.ensure_out_dir(out_dir)
+        self.timer = StageTimer()
+        self.monocular = cfg.monocular
+        self.run_cfg, loop_cfg, self.fusion_cfg = stage_configs(cfg, predictor)
+
+        self.tracker = make_tracker(self.run_cfg, predictor)
+        self.logger = RerunLogger(rerun[0], rerun[1], cfg=cfg.rerun)
+        self.keyframes = KeyframeGraph(sequence, self.run_cfg, self.timer, self.logger, loop_cfg)
+        self.view = LiveView(self.logger, sequence, self.timer)
+        live = cfg.output.live_fusion
+        self.live_map: LiveMap | None = None
+        if cfg.fusion and (live == "on" or (live == "auto" and self.logger.enabled)):
+            self.live_map = LiveMap(self.fusion_cfg, cfg.output.live_delay_keyframes, self.timer, self.logger)
+
+        save_config(cfg, self.out / outputs.CONFIG)
+        self.traj_writer = TumTrajectoryWriter(
+            self.out / outputs.TRAJECTORY, header=f"scvo run {sequence.name}: live (pre-optimisation) poses"
+        )
+        self.frames: list[FrameRecord] = []
+        self.stats = RunStats()
+        self.prev: PreviousFrame | None = None
+        self.kf_id: int | None = None  # current keyframe
+        self.frames_since_kf = 0
+        self.K: np.ndarray | None = None
+        self.describe = sequence.describe()
+        self.fused_keyframes = 0
+        self.t_start = time.perf_counter()
+        self.t_loop_end: float | None = None
+        self.n = 0  # frames processed
+
+    @property
+    def store(self):
+        return self.keyframes.store
+
+    @property
+    def graph(self):
+        return self.keyframes.graph
+
+    @property
+    def frames_lost(self) -> int:
+        return self.stats.frames_lost
+
+    # --- keyframes ---------------------------------------------------------------------------------
+
+    def _keyframe_depth(self, frame, depth_sensor):
+        """(depth, network descriptor) for a new keyframe; None when the frame cannot be one."""
+        if self.monocular:
+            with self.timer.stage("depthnet"):
+                p = self.predictor.predict(frame.image, frame.K, descriptor=self.cfg.descriptor.kind == "network")
+            return p.depth[0], (None if p.descriptor is None else p.descriptor[0])
+        if depth_sensor is None or float((depth_sensor > 0).mean()) < self.cfg.tracker.min_keyframe_depth_ratio:
+            return None
+        return depth_sensor, None
+
+    def _make_keyframe(self, frame, depth_sensor, T_prev_new, reason: str, result, mask_cur, prev_mask=None) -> bool:
+        """Turn ``frame`` into a keyframe and track against it. False when it cannot be one (no depth).
+        ``prev_mask``: set for a rescue keyframe (the mask of the frame that becomes the keyframe)."""
+        got = self._keyframe_depth(frame, depth_sensor)
+        if got is None:
+            return False
+        depth, net_desc = got
+        kf: NewKeyframe = self.keyframes.add(
+            frame, depth, T_prev_new, reason, result, mask_cur, self.tracker.keyframe_mover_votes(), net_desc, self.n
+        )
+        rec = kf.record
+        kw = {} if reason != "rescue" else {"prev_mask": prev_mask}
+        self.tracker.set_keyframe(kf.image, kf.depth, frame.K, rec.median_depth, kf.mask, aligner=kf.aligner, **kw)
+        self.kf_id = rec.kf_id
+        self.frames_since_kf = 0
+        if self.logger.enabled:
+            with self.timer.stage("logging"):
+                self.logger.log_graph(self.graph.all_poses(), self.graph.edges)
+        if self.live_map is not None:
+            self.live_map.keyframe_added(rec.kf_id, self.keyframes)
+        return True
+
+    def _rescue_keyframe(self) -> bool:
+        """The current frame was lost but the previous one tracked: make the previous frame a
+        keyframe (its alignment is still good) so the current frame can be tracked against a view
+        closer to it. Returns whether a keyframe was made."""
+        p = self.prev
+        if p is None or p.status != "ok" or p.kf_id != self.kf_id or p.result is None:
+            return False
+        if np.allclose(p.T_kf, np.eye(4)):  # the previous frame is the keyframe already
+            return False
+        if not self._make_keyframe(p.frame, p.depth, p.T_kf, "rescue", p.result, p.mask, prev_mask=p.mask):
+            return False
+        last = self.frames[-1]
+        last.kf_id, last.T_kf_frame = self.kf_id, np.eye(4)  # its record: the keyframe itself
+        self.logger.log_event(
+            f"tracking failed at frame {self.n}: previous frame {last.index} became keyframe {self.kf_id}", level="WARN"
+        )
+        return True
+
+    # --- per frame ---------------------------------------------------------------------------------
+
+    def process(self, frame) -> None:
+        n = self.n
+        image = frame.image
+        depth_sensor = frame.depth if not self.monocular else None
+        if self.K is None:
+            self.K = np.asarray(frame.K, dtype=np.float64)
+        status = "ok"
+        result = None
+        if self.kf_id is None:
+            if not self._make_keyframe(frame, depth_sensor, np.eye(4), "first", None, None):
+                raise ValueError(f"{frame.path}: the first frame has too little valid depth to start tracking")
+            T_kf_cur, mask_cur = np.eye(4), None
+        else:
+            T_prev_cur_pn = None
+            if self.predictor is not None and self.cfg.pose in ("posenet", "both"):
+                with self.timer.stage("posenet"):
+                    T_prev_cur_pn = self.predictor.predict_pose(image, self.prev.frame.image)
+            outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
+            self.frames_since_kf += 1
+            if outcome.lost and self._rescue_keyframe():
+                # the previous frame is the keyframe now: track against it
+                outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
+                self.frames_since_kf = 1
+            T_kf_cur, mask_cur, result = outcome.T_kf_cur, outcome.mask_cur, outcome.result
+            reason = self._keyframe_reason(outcome, n)
+            if outcome.lost:
+                status = "lost"
+            elif outcome.status == "posenet":
+                status = "posenet"
+            if reason is not None and self._make_keyframe(frame, depth_sensor, T_kf_cur, reason, result, mask_cur):
+                if reason == "lost":
+                    self.logger.log_event(f"new keyframe {self.kf_id} after tracking loss (frame {n})", level="WARN")
+                T_kf_cur = np.eye(4)
+        self._record(frame, T_kf_cur, status, mask_cur)
+        self.prev = PreviousFrame(frame, depth_sensor, T_kf_cur, self.kf_id, status, result, mask_cur)
+        self.n += 1
+
+    def _keyframe_reason(self, outcome, n: int) -> str | None:
+        """Why the tracked frame becomes a keyframe (None: it does not); counts a lost frame."""
+        kc, median = self.cfg.keyframes, self.tracker.median_depth
+        if outcome.lost:
+            result = outcome.result
+            self.stats.frames_lost += 1
+            why = result.reason if result is not None else "no alignment"
+            self.stats.lost_events.append({"frame": n, "reason": why})
+            self.logger.log_event(f"tracking lost at frame {n} ({why})", level="WARN")
+            return "lost" if self.tracker.consecutive_lost >= self.cfg.tracker.lost_frames_before_new_keyframe else None
+        if outcome.status == "posenet":
+            return keyframe_reason(outcome.T_kf_cur, None, None, self.frames_since_kf, median, kc)
+        r = outcome.result
+        inl = r.inlier_ratio if r.method == "direct" else None
+        return keyframe_reason(outcome.T_kf_cur, r.valid_ratio, inl, self.frames_since_kf, median, kc)
+
+    def _record(self, frame, T_kf_cur: np.ndarray, status: str, mask_cur) -> None:
+        kf = self.kf_id
+        T_world_cur = self.keyframes.world_pose(kf, T_kf_cur)
+        self.frames.append(FrameRecord(float(frame.timestamp), int(frame.index), kf, T_kf_cur.copy(), status))
+        if mask_cur is not None:
+            self.stats.mask_fractions.append(float(mask_cur.mean()))
+        with self.timer.stage("write"):
+            self.traj_writer.write(frame.timestamp, T_world_cur)
+        depth = None
+        if self.view.enabled:
+            depth = frame.depth
+            if self.monocular:  # network depth exists at keyframes only
+                last = self.store.last
+                depth = self.store.full(last.kf_id).depth if last is not None and last.frame_index == frame.index else None
+        self.view.frame(self.n, frame, T_world_cur, depth, mask_cur)
+
+    # --- end of run --------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Release files and the viewer connection without writing results (after an error)."""
+        self.traj_writer.close()
+        self.logger.close()
+
+    def finish(self, interrupted: bool = False) -> VOResult:
+        self.t_loop_end = time.perf_counter()
+        self.traj_writer.close()
+        n = self.n = len(self.frames)  # frames fully recorded
+        metrics: dict = {"interrupted": bool(interrupted), "frames": n}
+        if n == 0:
+            outputs.write_json(self.out / outputs.METRICS, {**metrics, "frames_tracked": 0, "fps": 0.0, "timings_ms": {}})
+            self.logger.close()
+            return VOResult(self.out, Trajectory(np.zeros(0), np.zeros((0, 4, 4))), [], metrics, interrupted)
+
+        with self.timer.stage("final_optimization"):
+            self.graph.optimize_full()
+            T_world_kf = self.graph.all_poses()
+            scales = self.graph.all_scales()
+            refs = {i: (rec.kf_id, rec.T_kf_frame) for i, rec in enumerate(self.frames)}
+            world = reexpress_non_keyframes(refs, T_world_kf, scales if self.keyframes.use_sim3 else None)
+        traj = Trajectory(np.asarray([rec.timestamp for rec in self.frames]), np.stack([world[i] for i in range(n)]))
+        records = list(self.store.records.values())
+        with self.timer.stage("write"):
+            write_tum_trajectory(self.out / outputs.TRAJECTORY, traj, header=f"scvo run {self.seq.name}: optimised poses")
+            report.write_keyframes_and_graph(
+                self.out, self.seq.name, records, T_world_kf, scales, self.graph.edges, self.keyframes.use_sim3
+            )
+        last = self.store.last
+        if self.cfg.use_masks and last is not None:
+            self.keyframes.add_mover_votes(last, self.tracker.keyframe_mover_votes())
+        mesh = None
+        if self.cfg.fusion and records:
+            self.live_map = None  # free the live map before building the final one
+            with self.timer.stage("fusion"):
+                mesh, fusion, self.fused_keyframes = fuse_keyframes(
+                    records, T_world_kf, scales, self.K, self.store.load, self.fusion_cfg,
+                    every=self.cfg.output.fusion_every_keyframes, progress=self.progress,
+                )
+            with self.timer.stage("write"):
+                write_map(self.out, mesh, fusion, self.cfg.output)
+        metrics.update(self._metrics(records, interrupted))
+        frame_indices = [rec.index for rec in self.frames]
+        report.evaluate_run(self.out, self.seq, traj, frame_indices, mesh, self.run_cfg, metrics, self.describe, self.timer)
+        metrics["wall_s"]["finish"] = time.perf_counter() - self.t_loop_end
+        self.view.final(traj.positions, frame_indices, T_world_kf, self.graph.edges, mesh)
+        report.finish_timing(metrics, self.timer, n, self.t_start)
+        outputs.write_json(self.out / outputs.METRICS, metrics)
+        return VOResult(self.out, traj, records, metrics, interrupted)
+
+    def _metrics(self, records, interrupted: bool) -> dict:
+        return report.run_metrics(
+            cfg=self.run_cfg,
+            sequence=self.seq,
+            describe=self.describe,
+            rerun=self.rerun,
+            frames=self.n,
+            stats=dataclasses.replace(self.stats, loops=self.keyframes.loop_stats, covisibility=self.keyframes.covis_stats),
+            keyframes=records,
+            edges=self.graph.edges,
+            posenet_fallbacks=self.tracker.posenet_fallbacks,
+            fused_keyframes=self.fused_keyframes,
+            timer=self.timer,
+            loop_s=self.t_loop_end - self.t_start,
+            loop_closure=self.keyframes.loop_enabled,
+            interrupted=interrupted,
+        )
+
+
+def build_predictor(cfg: VOConfig):
+    """A DepthPredictor for ``cfg.net.checkpoint`` (None when the configuration needs no network)."""
+    if not cfg.needs_network:
+        return None
+    from depth.predictor import DepthPredictor
+
+    cfg.check()  # without a checkpoint: the "needs --checkpoint" error
+    return DepthPredictor(cfg.net.checkpoint, device=cfg.net.device, threads=cfg.net.threads)
+
+
+def run_vo(
+    sequence,
+    cfg: VOConfig | None = None,
+    out_dir: str | os.PathLike = "scvo_out",
+    predictor=None,
+    progress: bool = True,
+    rerun: tuple[str, str | None] = ("off", None),
+    on_frame: Callable[[int], None] | None = None,
+) -> VOResult:
+    """Run the VO loop over ``sequence`` (a ``sequences.Sequence``, or a path opened at
+    ``cfg.size``) and write the outputs to ``out_dir``. ``predictor``: a ``depth.DepthPredictor``
+    (built from ``cfg.net.checkpoint`` when None and the configuration needs one). ``on_frame(n)``
+    is called before frame n (tests use it to interrupt). Ctrl-C (KeyboardInterrupt) stops the loop
+    and still writes everything; the result then has ``interrupted=True``."""
+    from tqdm import tqdm
+
+    cfg = cfg or VOConfig()
+    if isinstance(sequence, (str, os.PathLike)):
+        from sequences import open_sequence
+
+        sequence = open_sequence(sequence, size=cfg.size)
+    cfg = cfg.resolve(sequence.has_depth, str(sequence.path), has_network=predictor is not None)
+    if cfg.max_frames is not None and cfg.max_frames < len(sequence):
+        sequence = sequence[: cfg.max_frames]
+    if predictor is None:
+        predictor = build_predictor(cfg)
+    vo = VisualOdometry(sequence, cfg, out_dir, predictor, rerun, progress)
+    interrupted = False
+    stop = DeferredInterrupt()  # Ctrl-C stops at the next frame boundary (state stays consistent)
+    bar = tqdm(total=len(sequence), desc="scvo run", unit="frame", disable=not progress, dynamic_ncols=True)
+    frames = sequence.prefetch(threads=cfg.read_threads, ahead=4) if cfg.read_threads > 0 else iter(sequence)
+    t_read = time.perf_counter()
+    try:
+        stop.install()
+        for frame in frames:
+            if stop.requested:
+                raise KeyboardInterrupt
+            vo.timer.add("read", 1e3 * (time.perf_counter() - t_read))
+            if on_frame is not None:
+                on_frame(vo.n)
+            vo.process(frame)
+            bar.update(1)
+            if vo.n % 10 == 0:
+                el = time.perf_counter() - vo.t_start
+                bar.set_postfix(fps=f"{vo.n / el:.1f}", kf=len(vo.store), lost=vo.frames_lost, refresh=False)
+            t_read = time.perf_counter()
+    except KeyboardInterrupt:
+        interrupted = True
+    except BaseException:
+        vo.close()  # the live trajectory.txt stays: a valid prefix
+        raise
+    finally:
+        stop.uninstall()
+        bar.close()
+        if hasattr(frames, "close"):
+            frames.close()
+    return vo.finish(interrupted=interrupted or stop.requested)
