@@ -190,6 +190,12 @@ def _read(path: Path, map_location) -> dict:
         raise CheckpointError(f"{path}: truncated or not a scvo checkpoint ({exc})") from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as exc:
         raise CheckpointError(f"{path}: truncated or not a scvo checkpoint ({type(exc).__name__}: {exc})") from None
+    except (KeyError, IndexError, TypeError, AttributeError, ImportError, MemoryError, OverflowError) as exc:
+        # a file that is not a zip falls back to torch's legacy pickle reader, which fails on text
+        # or random bytes with whatever the first opcode trips (``echo hello > x.ckpt``: KeyError 101)
+        raise CheckpointError(
+            f"{path}: not a scvo checkpoint (not a torch.save file; {type(exc).__name__} while unpickling)"
+        ) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
         raise CheckpointError(f"{path}: not a scvo checkpoint (no '{FORMAT_NAME}' header)")
     return data
@@ -207,7 +213,7 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu", *, build: bool 
     if isinstance(map_location, (str, torch.device)) and torch.device(map_location).type == "cuda":
         if not torch.cuda.is_available():
             raise CheckpointError(f"{path}: map_location={str(map_location)!r} but CUDA is not available")
-    data = _read(path, map_location)
+    data = _decode_compact(_read(path, map_location), path)  # compact inference files: float32 weights
     version = data.get("format_version")
     if not isinstance(version, int) or version < 1:
         raise CheckpointError(f"{path}: bad format_version {version!r}")
@@ -251,3 +257,159 @@ def load_checkpoint(path: str | os.PathLike, map_location="cpu", *, build: bool 
         ckpt.depth_net.to(map_location)
         ckpt.pose_net.to(map_location)
     return ckpt
+
+
+# --- compact inference checkpoints (weights only, for running and shipping) ---------------------
+#
+# An inference checkpoint is a normal scvo checkpoint file (same header, config and metadata; no
+# optimiser or RNG state) whose weights are stored compactly under ``compact``:
+#
+#     compact: {"encoding": "float16" | "int8",
+#               "depth_net": {key: tensor | {"q": int8 tensor, "scale": float32 (out_channels,)}},
+#               "pose_net":  {...}}
+#     depth_net: {}, pose_net: {}        (filled from ``compact`` when the file is read)
+#
+# "float16": every weight with 2+ dimensions (convolutions, linear layers) in float16. "int8": those
+# weights as symmetric per-output-channel int8 with a float32 scale per channel (w ~ q * scale,
+# |q| <= 127). 1-D tensors (biases, BatchNorm) stay float32 and integer buffers as they are in both.
+# ``load_checkpoint`` decodes them into float32 state dicts, so every reader of checkpoints accepts
+# them (an older reader without the decoder refuses the file: its depth_net is empty).
+
+COMPACT_ENCODINGS = ("float16", "int8")
+INFERENCE_NAME = "model.ckpt"  # the inference file written beside a run's last.ckpt
+
+
+def _encode_tensor(t: torch.Tensor, encoding: str):
+    t = t.detach().cpu()
+    if not t.is_floating_point() or t.dim() < 2:
+        return t.float() if t.is_floating_point() else t
+    if encoding == "float16":
+        return t.to(torch.float16)
+    w = t.float()
+    scale = w.abs().amax(dim=tuple(range(1, w.dim()))) / 127.0
+    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+    q = torch.round(w / scale.view(-1, *([1] * (w.dim() - 1)))).clamp_(-127, 127).to(torch.int8)
+    return {"q": q, "scale": scale}
+
+
+def _decode_tensor(v, where: str) -> torch.Tensor:
+    if isinstance(v, torch.Tensor):
+        return v.float() if v.is_floating_point() else v
+    if isinstance(v, dict) and set(v) == {"q", "scale"}:
+        q, scale = v["q"], v["scale"]
+        if q.dtype != torch.int8 or scale.dim() != 1 or scale.shape[0] != q.shape[0]:
+            raise CheckpointError(f"{where}: bad int8 weight (q {q.dtype} {tuple(q.shape)}, scale {tuple(scale.shape)})")
+        return q.float() * scale.float().view(-1, *([1] * (q.dim() - 1)))
+    raise CheckpointError(f"{where}: not an encoded weight ({type(v).__name__})")
+
+
+def _decode_compact(data: dict, path: Path) -> dict:
+    """``data`` with ``compact`` weights decoded into float32 ``depth_net`` / ``pose_net`` (a file
+    without ``compact`` comes back unchanged)."""
+    compact = data.get("compact")
+    if compact is None:
+        return data
+    if not isinstance(compact, dict) or compact.get("encoding") not in COMPACT_ENCODINGS:
+        enc = compact.get("encoding") if isinstance(compact, dict) else compact
+        raise CheckpointError(f"{path}: unknown compact weight encoding {enc!r} (known: {', '.join(COMPACT_ENCODINGS)})")
+    out = dict(data)
+    for net in ("depth_net", "pose_net"):
+        weights = compact.get(net)
+        if not isinstance(weights, dict):
+            raise CheckpointError(f"{path}: compact checkpoint without {net} weights")
+        out[net] = {k: _decode_tensor(v, f"{path}: {net}.{k}") for k, v in weights.items()}
+    out.pop("compact")
+    return out
+
+
+def _write_atomically(payload: dict, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def save_inference_checkpoint(
+    path: str | os.PathLike,
+    depth_net: DepthNet,
+    pose_net: PoseNet,
+    *,
+    encoding: str = "float16",
+    model_config: ModelConfig | None = None,
+    training_config: dict | None = None,
+    metadata: dict | None = None,
+) -> Path:
+    """Write the two networks' weights only (no optimiser, no resume state), ``encoding`` float16
+    (half the size of float32) or int8 (a quarter; per-channel scales), atomically. The file loads
+    with ``load_checkpoint`` like any checkpoint; ``scvo run`` / ``DepthPredictor`` accept it."""
+    if encoding not in COMPACT_ENCODINGS:
+        raise ValueError(f"encoding must be one of {', '.join(COMPACT_ENCODINGS)}, got {encoding!r}")
+    path = Path(path)
+    depth_net, pose_net = _unwrap(depth_net), _unwrap(pose_net)
+    if not isinstance(depth_net, DepthNet) or not isinstance(pose_net, PoseNet):
+        raise TypeError(f"expected a DepthNet and a PoseNet, got {type(depth_net).__name__} and {type(pose_net).__name__}")
+    model_config = depth_net.cfg if model_config is None else model_config
+    if config_to_dict(pose_net.cfg) != config_to_dict(model_config):
+        raise ValueError("pose_net.cfg differs from model_config; build both networks from one ModelConfig")
+    if training_config is not None and not isinstance(training_config, dict):
+        training_config = config_to_dict(training_config)
+    meta = {"created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "torch_version": str(torch.__version__)}
+    meta.update(metadata or {})
+    meta["weights_encoding"] = encoding
+    payload = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "scvo_version": _scvo_version(),
+        "model_config": config_to_dict(model_config),
+        "training_config": training_config,
+        "metadata": meta,
+        "depth_net": {},
+        "pose_net": {},
+        "extra": None,
+        "compact": {
+            "encoding": encoding,
+            "depth_net": {k: _encode_tensor(v, encoding) for k, v in depth_net.state_dict().items()},
+            "pose_net": {k: _encode_tensor(v, encoding) for k, v in pose_net.state_dict().items()},
+        },
+    }
+    for key in ("model_config", "training_config", "metadata"):
+        _check_plain(payload[key], key)
+    return _write_atomically(payload, path)
+
+
+def export_inference_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, *, encoding: str = "float16",
+                                metadata: dict | None = None) -> Path:
+    """The inference file of checkpoint ``src`` (e.g. a training ``last.ckpt``) written to ``dst``:
+    same weights and configs, no resume state. Returns ``dst``."""
+    ckpt = load_checkpoint(src, map_location="cpu")
+    meta = dict(ckpt.metadata)
+    meta.pop("weights_encoding", None)
+    meta.update({"source": str(src)}, **(metadata or {}))
+    return save_inference_checkpoint(dst, ckpt.depth_net, ckpt.pose_net, encoding=encoding,
+                                     model_config=ckpt.model_config, training_config=ckpt.training_config,
+                                     metadata=meta)
+
+
+DEFAULT_MODEL_NAME = "scvo_default.ckpt"
+
+
+def default_model_path() -> Path:
+    """The compact model that ships inside the package (``depth/weights/scvo_default.ckpt``): the
+    default network of monocular ``scvo run`` and the warm start of adaptation. A CheckpointError
+    saying how to get a model when the file is missing (a source tree without the weights)."""
+    path = Path(__file__).resolve().parent / "weights" / DEFAULT_MODEL_NAME
+    if not path.is_file():
+        raise CheckpointError(
+            f"{path}: the shipped default model is missing from this installation; pass --checkpoint CKPT, "
+            "train one (scvo train --mode v1 --data SEQ --out DIR) or remake it (python benches/train_default_model.py)"
+        )
+    return path

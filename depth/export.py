@@ -45,10 +45,25 @@ class ExportResult:
     max_abs_diff: dict[str, float] | None = None  # runtime vs PyTorch on a random batch, when verified
 
 
+SUFFIXES = {"onnx": ".onnx", "torchscript": ".pt"}
+
+
 def pose_path_for(depth_path: str | os.PathLike) -> Path:
     """``OUT.onnx`` -> ``OUT.pose.onnx`` (``OUT.pt`` -> ``OUT.pose.pt``)."""
     p = Path(depth_path)
     return p.with_name(f"{p.stem}.pose{p.suffix}")
+
+
+def output_paths(out_path: str | os.PathLike, format: str) -> tuple[Path, Path]:
+    """The DepthNet and PoseNet files for ``out_path``, named by format: ``OUT.onnx`` / ``OUT.pose.onnx``
+    for ONNX, ``OUT.pt`` / ``OUT.pose.pt`` for TorchScript, whichever of the two suffixes (or none)
+    ``out_path`` has (``m.onnx`` with torchscript -> ``m.pt``: a file's name says what it holds)."""
+    if format not in FORMATS:
+        raise ExportError(f"format must be one of {', '.join(FORMATS)}, got {format!r}")
+    p = Path(out_path)
+    stem = p.name[: -len(p.suffix)] if p.suffix.lower() in (*SUFFIXES.values(), ".pt2") else p.name
+    depth = p.with_name(stem + SUFFIXES[format])
+    return depth, pose_path_for(depth)
 
 
 def _require(module: str):
@@ -104,6 +119,29 @@ def _run_onnx(path: Path, feeds: dict[str, np.ndarray], threads: int | None) -> 
     return sess.run(None, feeds)[0]
 
 
+def _check_destination(paths: list[Path], overwrite: bool) -> None:
+    """Refuse folders, existing files (unless ``overwrite``) and places that cannot be written,
+    before any work."""
+    for p in paths:
+        if p.is_dir():
+            raise ExportError(f"{p}: is a folder; give a file name such as {p / 'model.onnx'}")
+        if p.exists() and not overwrite:
+            raise ExportError(f"{p}: exists; pass overwrite=True (--overwrite) to replace it")
+    parent = paths[0].parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        probe = parent / f".{paths[0].name}.{os.getpid()}.probe"
+        probe.open("wb").close()
+        probe.unlink()
+    except OSError as exc:
+        raise ExportError(f"{paths[0]}: cannot write there ({exc.strerror or exc})") from None
+
+
+def _tmp_name(path: Path) -> Path:
+    # same folder (os.replace is atomic), same suffix (the exporters look at it)
+    return path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+
+
 def export_models(
     model,
     out_path: str | os.PathLike,
@@ -112,42 +150,58 @@ def export_models(
     verify: bool = True,
     verify_batch: int = 2,
     threads: int | None = None,
+    overwrite: bool = False,
 ) -> ExportResult:
-    """Export DepthNet (to ``out_path``) and PoseNet (to ``pose_path_for(out_path)``).
+    """Export DepthNet and PoseNet to ``output_paths(out_path, format)`` (``OUT.onnx`` /
+    ``OUT.pose.onnx``, or ``OUT.pt`` / ``OUT.pose.pt`` for TorchScript).
 
-    ``model``: a Checkpoint, a checkpoint path, (DepthNet, PoseNet) or a DepthNet alone. With
+    ``model``: a Checkpoint, a checkpoint path, (DepthNet, PoseNet) or a DepthNet alone. Existing
+    files are refused unless ``overwrite``. Files are written under temporary names and renamed
+    once written (and verified), so a failure leaves neither a half file nor a replaced one. With
     ``verify``, runs the exported files (onnxruntime / torch.jit.load) on a random batch and
     raises ExportError if they differ from PyTorch by more than 1e-4 relative to the depth range
     (depth) or 1e-5 (pose vector).
     """
-    if format not in FORMATS:
-        raise ExportError(f"format must be one of {', '.join(FORMATS)}, got {format!r}")
+    if Path(out_path).is_dir():
+        raise ExportError(f"{out_path}: is a folder; give a file name such as {Path(out_path) / 'model.onnx'}")
+    depth_out, pose_out = output_paths(out_path, format)
     depth_net, pose_net = _nets(model)
+    if pose_net is None:
+        pose_out = None
+    _check_destination([depth_out] + ([pose_out] if pose_out is not None else []), overwrite)
+    if format == "onnx":
+        _require("onnx")
     depth_net, pose_net = depth_net.eval().cpu(), None if pose_net is None else pose_net.eval().cpu()
     cfg = depth_net.cfg
-    out_path = Path(out_path)
-    if out_path.is_dir():
-        raise ExportError(f"{out_path}: is a folder; give a file name such as {out_path / 'model.onnx'}")
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    pose_out = None if pose_net is None else pose_path_for(out_path)
     x_tgt, x_ref = _example(cfg, 1, 0), _example(cfg, 1, 1)
-
-    with torch.inference_mode():
-        if format == "onnx":
-            _export_onnx(depth_net, (x_tgt,), out_path, ["image"], ["depth"], cfg)
-            if pose_net is not None:
-                _export_onnx(pose_net, (x_tgt, x_ref), pose_out, ["img_tgt", "img_ref"], ["pose"], cfg)
-        else:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                torch.jit.save(torch.jit.trace(depth_net, (x_tgt,)), str(out_path))
+    tmp = ExportResult(_tmp_name(depth_out), None if pose_out is None else _tmp_name(pose_out), format)
+    try:
+        with torch.inference_mode():
+            if format == "onnx":
+                _export_onnx(depth_net, (x_tgt,), tmp.depth_path, ["image"], ["depth"], cfg)
                 if pose_net is not None:
-                    torch.jit.save(torch.jit.trace(pose_net, (x_tgt, x_ref)), str(pose_out))
-
-    result = ExportResult(out_path, pose_out, format)
-    if verify:
-        result.max_abs_diff = verify_export(result, depth_net, pose_net, batch=verify_batch, threads=threads)
-    return result
+                    _export_onnx(pose_net, (x_tgt, x_ref), tmp.pose_path, ["img_tgt", "img_ref"], ["pose"], cfg)
+            else:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    torch.jit.save(torch.jit.trace(depth_net, (x_tgt,)), str(tmp.depth_path))
+                    if pose_net is not None:
+                        torch.jit.save(torch.jit.trace(pose_net, (x_tgt, x_ref)), str(tmp.pose_path))
+        try:
+            diffs = verify_export(tmp, depth_net, pose_net, batch=verify_batch, threads=threads) if verify else None
+        except ExportError as exc:  # name the file the user asked for, not the temporary one
+            msg = str(exc).replace(str(tmp.depth_path), str(depth_out))
+            raise ExportError(msg if tmp.pose_path is None else msg.replace(str(tmp.pose_path), str(pose_out))) from None
+        for src, dst in ((tmp.depth_path, depth_out), (tmp.pose_path, pose_out)):
+            if src is not None:
+                os.replace(src, dst)
+    except OSError as exc:
+        raise ExportError(f"{depth_out}: writing the export failed ({exc.strerror or exc})") from None
+    finally:
+        for p in (tmp.depth_path, tmp.pose_path):
+            if p is not None and p.exists():
+                p.unlink()
+    return ExportResult(depth_out, pose_out, format, diffs)
 
 
 def verify_export(

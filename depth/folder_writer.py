@@ -8,8 +8,8 @@ Layout of ``out_dir``::
     preview/<frame_id>.jpg colourised inverse depth (per-frame normalised)
 
 Resumable: frames whose PNG and preview both exist are skipped (files are written atomically, so an
-existing file is complete). A resumed run must use the same png_scale and output size as the
-folder's depth_info.yaml, or it is refused.
+existing file is complete). A resumed run must use the same png_scale, output size and checkpoint
+(``checkpoint_sha256`` in ``info``) as the folder's depth_info.yaml, or it is refused.
 
 This module knows nothing of ``sequences``: the caller passes frame ids and a loader.
 """
@@ -68,8 +68,31 @@ def _plain(x):
     return str(x)
 
 
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file (what identifies the checkpoint a folder was made with)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 def _check_resume(info_path: Path, info: dict) -> None:
     old = _read_info(info_path)
+    old_sha, new_sha = old.get("checkpoint_sha256"), info.get("checkpoint_sha256")
+    if old_sha and new_sha and old_sha != new_sha:
+        raise ValueError(
+            f"{info_path.parent}: this folder holds depth from checkpoint {old.get('checkpoint', '?')} "
+            f"(sha256 {old_sha[:12]}), not from {info.get('checkpoint', '?')} (sha256 {new_sha[:12]}): resuming "
+            "would mix two models' maps; use another output folder or --overwrite"
+        )
+    if new_sha and not old_sha and old.get("checkpoint") and old.get("checkpoint") != info.get("checkpoint"):
+        raise ValueError(
+            f"{info_path.parent}: this folder holds depth from checkpoint {old['checkpoint']}, not "
+            f"{info.get('checkpoint', '?')}; use another output folder or --overwrite"
+        )
     for key in ("png_scale", "size"):
         if key in old and old[key] != info[key]:
             raise ValueError(

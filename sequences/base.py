@@ -115,13 +115,42 @@ class SequenceOptions:
 # --- reading files -------------------------------------------------------------------------------
 
 
+def _truncation(buf: bytes) -> str | None:
+    """Why a JPEG or PNG file is cut short, from its end marker (None when complete or another format).
+    Decoders print a warning and return the part they got, or a noisy failure, otherwise."""
+    if buf[:2] == b"\xff\xd8":
+        # EOI in the second half: an EXIF thumbnail's own EOI near the start does not count
+        if b"\xff\xd9" not in buf[max(2, len(buf) // 2) - 2:]:
+            return "truncated JPEG (no end-of-image marker)"
+    elif buf[:8] == b"\x89PNG\r\n\x1a\n":
+        if b"IEND" not in buf[-64:]:
+            return "truncated PNG (no IEND chunk)"
+    return None
+
+
+def _decode(path: str, flags: int, what: str) -> np.ndarray:
+    """Read and decode an image file; a missing, truncated or undecodable file is an
+    ``UnreadableFrameError`` naming it (truncated files never reach the noisy decoder)."""
+    try:
+        with open(path, "rb") as f:
+            buf = f.read()
+    except FileNotFoundError:
+        raise UnreadableFrameError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise UnreadableFrameError(f"{path}: cannot read ({exc.strerror})") from None
+    problem = _truncation(buf)
+    if problem is not None:
+        raise UnreadableFrameError(f"{path}: {problem}")
+    img = cv2.imdecode(np.frombuffer(buf, np.uint8), flags) if buf else None
+    if img is None:
+        raise UnreadableFrameError(f"{path}: cannot decode {what} (corrupt or not an image)")
+    return img
+
+
 def read_rgb(path: str) -> np.ndarray:
     """Any image file -> (H, W, 3) RGB uint8; grayscale becomes 3 channels. EXIF rotation is
     ignored so every frame keeps the sensor's orientation (the one K describes)."""
-    img = cv2.imread(path, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
-    if img is None:
-        reason = "file not found" if not os.path.exists(path) else "cannot decode image (corrupt or not an image)"
-        raise UnreadableFrameError(f"{path}: {reason}")
+    img = _decode(path, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION, "image")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
@@ -133,12 +162,15 @@ def read_depth(path: str, depth_scale: float, invalid: tuple[float, ...] = ()) -
         except (OSError, ValueError) as exc:
             raise UnreadableFrameError(f"{path}: cannot read depth array ({exc})") from None
     else:
-        raw = cv2.imread(path, cv2.IMREAD_UNCHANGED)
-        if raw is None:
-            reason = "file not found" if not os.path.exists(path) else "cannot decode depth image (corrupt or not an image)"
-            raise UnreadableFrameError(f"{path}: {reason}")
+        raw = _decode(path, cv2.IMREAD_UNCHANGED, "depth image")
     if raw.ndim != 2:
         raise UnreadableFrameError(f"{path}: expected a single-channel depth image, got shape {raw.shape}")
+    if raw.dtype in (np.uint8, np.int8, np.bool_):
+        # 8 bits cannot hold depth (at 5000 per metre, 255 is 5 cm): a visualisation, not a depth map
+        raise SequenceError(
+            f"{path}: an 8-bit depth image; depth maps must be 16-bit (e.g. TUM: metres x 5000) or float "
+            "(a colourised or normalised preview is not depth)"
+        )
     depth = raw.astype(np.float32)
     bad = (raw == 0) if np.issubdtype(raw.dtype, np.unsignedinteger) else ~np.isfinite(depth) | (depth <= 0)
     for v in invalid:
@@ -149,11 +181,7 @@ def read_depth(path: str, depth_scale: float, invalid: tuple[float, ...] = ()) -
 
 
 def read_mask(path: str) -> np.ndarray:
-    m = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
-    if m is None:
-        reason = "file not found" if not os.path.exists(path) else "cannot decode mask image"
-        raise UnreadableFrameError(f"{path}: {reason}")
-    return m > 127
+    return _decode(path, cv2.IMREAD_GRAYSCALE, "mask image") > 127
 
 
 def read_ground_truth(path, times=None) -> Trajectory:

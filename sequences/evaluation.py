@@ -554,8 +554,9 @@ def read_trajectory_pair(
     est_path, gt_path = Path(est_path), Path(gt_path)
     est_timed = est_times is not None or _first_row_columns(est_path) in (8, 13)
     gt_timed = gt_times is not None or _first_row_columns(gt_path) in (8, 13)
-    # repeated stamps are kept, as evo keeps them (real TUM ground truth has some)
-    est = read_trajectory(est_path, est_times, allow_duplicate_stamps=True)
+    # repeated stamps are kept in ground truth, as evo keeps them (real TUM ground truth has some);
+    # an estimate with two poses at one time is a broken file (file:line in the error)
+    est = read_trajectory(est_path, est_times)
     gt = read_trajectory(gt_path, gt_times, allow_duplicate_stamps=True)
     if est_timed and gt_timed:
         return est, gt, "time", True

@@ -65,19 +65,26 @@ def read_K_file(path: str | os.PathLike) -> np.ndarray:
         raise SequenceError(f"{path}: intrinsics file not found") from None
     except (UnicodeDecodeError, IsADirectoryError):
         raise SequenceError(f"{path}: not a text file of intrinsics") from None
-    values = []
+    values, per_line = [], []
     for lineno, line in enumerate(text.splitlines(), start=1):
         s = line.split("#", 1)[0].strip()
         if not s:
             continue
-        for tok in s.replace(",", " ").split():
+        toks = s.replace(",", " ").split()
+        for tok in toks:
             try:
                 values.append(float(tok))
             except ValueError:
                 raise SequenceError(f"{path}:{lineno}: not a number: {tok!r}") from None
-    if len(values) not in (4, 9):
-        raise SequenceError(f"{path}: expected a 3x3 matrix (9 numbers) or fx fy cx cy, found {len(values)} numbers")
-    return as_K(values, str(path))
+        per_line.append(len(toks))
+    # accepted shapes: 3 rows of 3, one line of 9, one line of fx fy cx cy
+    if per_line == [3, 3, 3] or per_line == [9] or per_line == [4]:
+        return as_K(values, str(path))
+    if len(per_line) > 1:
+        shape = f"{len(per_line)}x{per_line[0]}" if len(set(per_line)) == 1 else f"rows of {'/'.join(map(str, per_line))} numbers"
+        raise SequenceError(f"{path}: not a 3x3 matrix (found {len(values)} numbers in {shape}); expected 3 rows of "
+                            "3 numbers, or one line fx fy cx cy")
+    raise SequenceError(f"{path}: expected a 3x3 matrix (9 numbers) or fx fy cx cy, found {len(values)} numbers")
 
 
 def read_kitti_calib(path: str | os.PathLike) -> dict[str, np.ndarray]:

@@ -79,15 +79,29 @@ class Trajectory:
         return keep, Trajectory(tq, out)
 
 
-def poses_from_tum_rows(rows: np.ndarray) -> np.ndarray:
-    """(N, 7) ``tx ty tz qx qy qz qw`` -> (N, 4, 4) T_world_cam."""
+# A file's quaternions are unit up to the rounding of their digits (4 decimals: |q| - 1 ~ 1e-4);
+# one further off than this is not a rotation that was written down but a broken file.
+QUATERNION_NORM_TOL = 0.01
+
+
+def poses_from_tum_rows(rows: np.ndarray, *, where: str | os.PathLike = "trajectory",
+                        linenos: list[int] | None = None) -> np.ndarray:
+    """(N, 7) ``tx ty tz qx qy qz qw`` -> (N, 4, 4) T_world_cam.
+
+    A quaternion whose norm is off 1 by more than ``QUATERNION_NORM_TOL`` (zero included) is a
+    ``SequenceError`` naming ``where`` and, with ``linenos``, the line."""
     rows = np.asarray(rows, dtype=np.float64).reshape(-1, 7)
     T = np.tile(np.eye(4), (len(rows), 1, 1))
     if len(rows):
         q = rows[:, 3:7]
         norms = np.linalg.norm(q, axis=1)
-        if np.any(norms < 1e-6):
-            raise SequenceError("a quaternion has zero norm")
+        bad = np.flatnonzero(~(np.abs(norms - 1.0) <= QUATERNION_NORM_TOL))
+        if len(bad):
+            k = bad[0]
+            at = f"{where}:{linenos[k]}" if linenos is not None else f"{where} (pose {k})"
+            what = "has zero norm" if norms[k] < 1e-6 else f"has norm {norms[k]:.4g}, not 1 (tolerance {QUATERNION_NORM_TOL:g})"
+            more = f"; {len(bad)} such poses" if len(bad) > 1 else ""
+            raise SequenceError(f"{at}: the quaternion (qx qy qz qw) {what}{more}")
         T[:, :3, :3] = Rotation.from_quat(q / norms[:, None]).as_matrix()
         T[:, :3, 3] = rows[:, :3]
     return T
@@ -149,8 +163,10 @@ def _check_increasing(path: Path, linenos: list[int], t: np.ndarray, allow_dupli
     bad = np.flatnonzero(np.diff(t) < 0 if allow_duplicates else np.diff(t) <= 0)
     if len(bad):
         j = bad[0] + 1
+        what = "a repeated timestamp" if t[j] == t[j - 1] else "an earlier timestamp"
         raise SequenceError(
-            f"{path}:{linenos[j]}: timestamp {t[j]:.6f} is not after the previous one ({t[j - 1]:.6f})"
+            f"{path}:{linenos[j]}: timestamp {t[j]:.6f} is not after the previous one ({t[j - 1]:.6f} on line "
+            f"{linenos[j - 1]}, {what}): timestamps must increase"
         )
 
 
@@ -163,7 +179,7 @@ def read_tum_trajectory(path: str | os.PathLike, *, allow_duplicate_stamps: bool
     path = Path(path)
     linenos, rows = _numeric_lines(path, (8,))
     _check_increasing(path, linenos, rows[:, 0], allow_duplicate_stamps)
-    return Trajectory(rows[:, 0], poses_from_tum_rows(rows[:, 1:]))
+    return Trajectory(rows[:, 0], poses_from_tum_rows(rows[:, 1:], where=path, linenos=linenos))
 
 
 def read_kitti_trajectory(

@@ -14,6 +14,7 @@ comment that says "millimetres" (1000) > the TUM default 5000.
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,11 @@ from sequences.intrinsics import dataset_camera_for_path, read_K_file
 from sequences.trajectory import associate_timestamps
 
 TUM_DEPTH_SCALE = 5000.0
+# RGB frames without a depth map within max_diff are dropped; real TUM lists leave a few (fr1_xyz: 6 of
+# 798, silently). More than WARN_ unpaired is reported; more than MAX_ is a depth.txt that does not
+# cover the sequence: an error.
+WARN_UNPAIRED_FRACTION = 0.01
+MAX_UNPAIRED_FRACTION = 0.5
 
 
 @dataclass
@@ -141,6 +147,19 @@ def open_tum(root: Path, desc: SequenceDescriptor, opts: SequenceOptions) -> Seq
                 f"(RGB t = {rgb.timestamps[0]:.3f}..{rgb.timestamps[-1]:.3f}, depth t = "
                 f"{depth.timestamps[0]:.3f}..{depth.timestamps[-1]:.3f}); pass load_depth=False to read RGB only"
                 if len(depth.timestamps) else f"{depth_file}: lists no depth maps"
+            )
+        dropped = len(rgb.files) - len(ia)
+        if dropped > MAX_UNPAIRED_FRACTION * len(rgb.files):
+            raise SequenceError(
+                f"{depth_file}: only {len(ia)} of the {len(rgb.files)} images in {rgb_file.name} have a depth map "
+                f"within {opts.max_diff} s ({len(depth.files)} listed, t = {depth.timestamps[0]:.3f}.."
+                f"{depth.timestamps[-1]:.3f}); {dropped} frames would be dropped. Complete {depth_file.name}, "
+                "or read RGB only (load_depth=False; scvo run --depth net, scvo depth)"
+            )
+        if dropped > WARN_UNPAIRED_FRACTION * len(rgb.files):
+            warnings.warn(
+                f"{depth_file}: {dropped} of the {len(rgb.files)} images in {rgb_file.name} have no depth map within "
+                f"{opts.max_diff} s and are dropped ({len(ia)} frames left)", stacklevel=3,
             )
         timestamps = rgb.timestamps[ia]
         image_paths = [image_paths[i] for i in ia]

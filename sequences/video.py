@@ -14,7 +14,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
+import sys
+import tempfile
 import threading
 from pathlib import Path
 
@@ -33,6 +37,37 @@ SEEK_CHECK_FRAME = 37  # frame compared after sequential decoding vs seeking (no
 DEFAULT_FPS = 30.0
 
 
+@contextlib.contextmanager
+def _captured_stderr():
+    """Redirect file descriptor 2 (where FFmpeg's C code writes) to a temporary file; yields a
+    function returning the captured lines (FFmpeg's ``[codec @ 0x...] `` prefix removed)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    tmp = tempfile.TemporaryFile(mode="w+b")
+    os.dup2(tmp.fileno(), 2)
+    restored = False
+
+    def restore():
+        nonlocal restored
+        if not restored:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            restored = True
+
+    def lines() -> list[str]:
+        restore()
+        tmp.seek(0)
+        text = tmp.read().decode("utf-8", "replace")
+        return [re.sub(r"^\[[^\]]*@ 0x[0-9a-f]+\]\s*", "", ln).strip() for ln in text.splitlines() if ln.strip()]
+
+    try:
+        yield lines
+    finally:
+        restore()
+        tmp.close()
+
+
 class VideoFrames:
     def __init__(self, path: str | os.PathLike):
         self.video = str(path)
@@ -40,12 +75,26 @@ class VideoFrames:
         self._pid = None
         self._pos = 0  # index of the frame the next read() returns
         self._lock = threading.Lock()
-        cap = self._capture()
-        self.native_fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        self.n_frames, self.count_source = self._count()
+        # FFmpeg reports damage (a missing header, broken macroblocks) on stderr and decodes on;
+        # its messages while the file is opened and probed are taken as the verdict: one error.
+        with _captured_stderr() as messages:
+            try:
+                cap = self._capture()
+                self.native_fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+                self.n_frames, self.count_source = self._count()
+                if self.n_frames > 0:
+                    self.seekable = self._check_seek()
+            except SequenceError as exc:
+                said = messages()
+                raise SequenceError(f"{exc} (FFmpeg: {said[0]!r})" if said else str(exc)) from None
+            finally:
+                said = messages()
+        if said:
+            self.release()
+            more = f" (+{len(said) - 1} more)" if len(said) > 1 else ""
+            raise SequenceError(f"{self.video}: damaged or truncated video: FFmpeg reports {said[0]!r}{more}")
         if self.n_frames == 0:
             raise SequenceError(f"{self.video}: the video has no decodable frames (an empty sequence)")
-        self.seekable = self._check_seek()
 
     # --- capture management
     def _capture(self):
@@ -55,6 +104,11 @@ class VideoFrames:
                 raise SequenceError(f"{self.video}: cannot open the video (not a video, or a codec OpenCV's FFmpeg lacks)")
             self._cap, self._pid, self._pos = cap, os.getpid(), 0
         return self._cap
+
+    def release(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+        self._cap = None
 
     def _reopen(self):
         if self._cap is not None:

@@ -3,7 +3,8 @@
 Writes OUT/depth/<frame_id>.png (16-bit, depth x png_scale, 0 = invalid), OUT/preview/<frame_id>.jpg
 (colourised inverse depth) and OUT/depth_info.yaml (png_scale, size, K of the maps, model config,
 source sequence, checkpoint). Depth is in the network's units: scale-consistent along a sequence,
-not metric. Interrupted runs resume: frames already written are skipped.
+not metric. Interrupted runs resume: frames already written are skipped; a folder written by
+another checkpoint (or png scale, or size) is refused unless --overwrite.
 
 Example: scvo depth runs/tum/ckpt.pt data/rgbd_dataset_freiburg1_xyz out/fr1_depth --batch-size 4
 """
@@ -70,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     # torch loads; a value the user set wins.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-    from depth.folder_writer import write_depth_folder
+    from depth.folder_writer import file_sha256, write_depth_folder
     from depth.predictor import DepthPredictor
     from scvo import __version__
     from scvo.cli._common import parse_size, sequence_options
@@ -96,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         info={
             "sequence": seq.describe(),
             "checkpoint": str(args.checkpoint),
+            "checkpoint_sha256": file_sha256(args.checkpoint),  # a resume with another model is refused
             "device": str(predictor.device),
             "precision": predictor.precision,
             "scvo_version": __version__,

@@ -3,11 +3,14 @@
 ONNX (default, opset 17): OUT.onnx is DepthNet (input 'image' (B, 3, H, W) float32 RGB in [0, 1] at
 the checkpoint's resolution, output 'depth' (B, 1, H, W)); OUT.pose.onnx is PoseNet (inputs
 'img_tgt', 'img_ref', output 'pose' (B, 6) = (t, axis-angle) of T_ref_tgt). The batch axis is
-dynamic. --format torchscript writes OUT.pt / OUT.pose.pt instead. After writing, the files are run
-(onnxruntime / torch.jit) on a random batch and compared with PyTorch; a mismatch is an error.
-Needs the optional extras for ONNX: pip install 'scvo[export]'.
+dynamic. --format torchscript writes OUT.pt / OUT.pose.pt instead (files are named by format,
+whatever suffix OUT has). Existing files are refused unless --overwrite. After writing, the files
+are run (onnxruntime / torch.jit) on a random batch and compared with PyTorch; a mismatch is an
+error and leaves no file. Needs the optional extras for ONNX: pip install 'scvo[export]'.
 
-Example: scvo export runs/tum/ckpt.pt deploy/scvo.onnx
+Examples:
+  scvo export runs/tum/last.ckpt deploy/scvo.onnx
+  scvo export runs/tum/last.ckpt deploy/scvo --format torchscript     (deploy/scvo.pt, deploy/scvo.pose.pt)
 """
 
 from __future__ import annotations
@@ -23,12 +26,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", metavar="OUT.onnx", help="DepthNet file; PoseNet goes next to it as OUT.pose.onnx")
     parser.add_argument("--format", choices=("onnx", "torchscript"), default="onnx", help="default onnx")
     parser.add_argument("--no-verify", action="store_true", help="skip the parity check against PyTorch")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing OUT / OUT.pose files")
 
 
 def run(args: argparse.Namespace) -> int:
-    from depth.export import export_models
+    from depth.export import export_models, output_paths
 
-    result = export_models(args.checkpoint, args.out, format=args.format, verify=not args.no_verify)
+    # refuse existing files before the checkpoint is loaded
+    for path in output_paths(args.out, args.format):
+        if path.exists() and not args.overwrite and not path.is_dir():
+            from scvo.cli import CliError
+
+            raise CliError(f"{path}: exists; pass --overwrite to replace it")
+
+    result = export_models(args.checkpoint, args.out, format=args.format, verify=not args.no_verify,
+                           overwrite=args.overwrite)
     print(f"depth: {result.depth_path}")
     if result.pose_path is not None:
         print(f"pose:  {result.pose_path}")

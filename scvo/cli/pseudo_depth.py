@@ -10,12 +10,15 @@ A model gets (1, 3, h, w) float32 RGB, (rgb/255 - mean) / std, at --input-size (
 size, or the ONNX model's fixed size), and must return one (h', w') map. --kind disparity for models
 whose output grows with nearness (DPT, MiDaS, Depth Anything relative).
 
-Output: <SEQ>/pseudo_depth_cache/<name>/<frame_id>.npy (float16, depth-like, median 1) and a
-manifest.json, or under --cache-dir. Frames already cached are skipped, so an interrupted run
-continues where it stopped.
+Output: DIR/<seq>-<hash>/<name>/<frame_id>.npy (float16, depth-like, median 1) and a manifest.json,
+DIR = --cache-dir, default the user cache folder ($SCVO_CACHE_DIR/pseudo_depth, else
+$XDG_CACHE_HOME/scvo/pseudo_depth, else ~/.cache/scvo/pseudo_depth): nothing is written into the
+input folder (a cache earlier versions made in SEQ/pseudo_depth_cache/ is still used). Frames already
+cached are skipped, so an interrupted run continues where it stopped; a run that fails before its
+first map writes nothing.
 
-Example: scvo pseudo-depth data/fr3_walking_xyz --teacher onnx:dpt_hybrid_384.onnx --kind disparity \\
-             --input-size 384x384
+Example:
+  scvo pseudo-depth data/fr3_walking_xyz --teacher onnx:dpt_hybrid_384.onnx --kind disparity --input-size 384x384
 """
 
 from __future__ import annotations
@@ -46,7 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="what the teacher outputs: depth (larger = farther, default) or disparity")
     parser.add_argument("--name", default=None, help="cache folder name (default from the teacher, e.g. onnx-dpt)")
     parser.add_argument("--cache-dir", default=None, metavar="DIR",
-                        help="write under DIR/<seq>-<hash>/<name>/ instead of beside the sequence")
+                        help="write under DIR/<seq>-<hash>/<name>/ (default: the user cache folder, "
+                             "$SCVO_CACHE_DIR/pseudo_depth or ~/.cache/scvo/pseudo_depth)")
     parser.add_argument("--input-size", default=None, metavar="WxH", help="model input size (model teachers)")
     parser.add_argument("--mean", default=None, metavar="R,G,B", help="model input mean (default ImageNet)")
     parser.add_argument("--std", default=None, metavar="R,G,B", help="model input std (default ImageNet)")

@@ -1,4 +1,4 @@
-"""`scvo pseudo-depth`: caches a teacher's output beside the sequence or in --cache-dir, skips what
+"""`scvo pseudo-depth`: caches a teacher's output in the user cache or --cache-dir (never the input), skips what
 is done, and turns bad input into one line and exit code 2."""
 
 import warnings
@@ -19,10 +19,12 @@ def synth_seq(tmp_path_factory):
     return out
 
 
-def test_synthetic_teacher_beside_the_sequence(synth_seq, capsys):
+def test_synthetic_teacher_in_the_user_cache(synth_seq, capsys, tmp_path, monkeypatch):
+    monkeypatch.setenv("SCVO_CACHE_DIR", str(tmp_path / "user"))
     assert main(["pseudo-depth", str(synth_seq), "--teacher", "synthetic", "--quiet"]) == 0
     out = capsys.readouterr().out
-    cache = synth_seq / "pseudo_depth_cache" / "synthetic"
+    (cache,) = (tmp_path / "user" / "pseudo_depth").glob("room-*/synthetic")
+    assert not (synth_seq / "pseudo_depth_cache").exists()  # nothing written into the input
     assert "10 frames computed, 0 already cached" in out and str(cache) in out
     stored = np.load(cache / "0.033333.npy")
     assert stored.dtype == np.float16 and stored.shape == (64, 96)

@@ -214,13 +214,26 @@ def test_missing_pseudo_depth_error_text(tmp_path):
         cache.path("a/b")
 
 
-def test_cache_locations(tmp_path):
+def test_cache_locations(tmp_path, monkeypatch):
     seq = tmp_path / "seq"
     seq.mkdir()
     cfg = PseudoDepthConfig(teacher="synthetic")
-    assert cache_for(seq, "seq", cfg).directory == seq / "pseudo_depth_cache" / "synthetic"
+    # default: the user's cache folder, never the input folder
+    monkeypatch.setenv("SCVO_CACHE_DIR", str(tmp_path / "user"))
+    default = cache_for(seq, "seq", cfg).directory
+    assert default.parent.parent == tmp_path / "user" / "pseudo_depth" and default.name == "synthetic"
+    monkeypatch.delenv("SCVO_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_for(seq, "seq", cfg).directory.parent.parent == tmp_path / "xdg" / "scvo" / "pseudo_depth"
+    # a cache an earlier version made beside the sequence is still found (read, never created)
+    legacy = seq / "pseudo_depth_cache" / "synthetic"
+    legacy.mkdir(parents=True)
+    (legacy / "manifest.json").write_text("{}")
+    assert cache_for(seq, "seq", cfg).directory == legacy
     video = tmp_path / "clip.mp4"
     video.write_bytes(b"")
+    (tmp_path / "clip.mp4.pseudo_depth_cache" / "synthetic").mkdir(parents=True)
+    (tmp_path / "clip.mp4.pseudo_depth_cache" / "synthetic" / "manifest.json").write_text("{}")
     assert cache_for(video, "clip", cfg).directory == tmp_path / "clip.mp4.pseudo_depth_cache" / "synthetic"
     other = cache_for(seq, "seq", PseudoDepthConfig(teacher="folder:{seq}/leres", cache_dir=str(tmp_path / "c")))
     assert other.directory.parent.parent == tmp_path / "c" and other.directory.name == "folder-leres"

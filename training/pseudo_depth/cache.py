@@ -6,10 +6,14 @@ Layout of one cache (one sequence, one teacher)::
     <dir>/<frame_id>.npy     float16 (H, W) depth-like map (larger = farther, median 1), covering the
                              whole image as the sequence opened it, at the manifest's storage size
 
-``<dir>`` is ``<sequence>/pseudo_depth_cache/<teacher>/`` by default (``<video>.pseudo_depth_cache/``
-for a video file), or ``<cache_dir>/<sequence name>-<hash of its path>/<teacher>/``. Every file is
-written atomically (temporary name, then rename), so an interrupted run leaves only whole files and
-a rerun computes just the frames that are missing.
+``<dir>`` is ``<cache_dir>/<sequence name>-<hash of its path>/<teacher>/``; ``cache_dir`` defaults to
+the user's cache folder (``$SCVO_CACHE_DIR/pseudo_depth``, else ``$XDG_CACHE_HOME/scvo/pseudo_depth``,
+else ``~/.cache/scvo/pseudo_depth``), so input folders are only read (read-only datasets work) and
+nothing is written into them. A cache made beside the sequence by earlier versions
+(``<sequence>/pseudo_depth_cache/<teacher>/``, ``<video>.pseudo_depth_cache/``) is still used when it
+holds a manifest. Every file is written atomically (temporary name, then rename), so an interrupted
+run leaves only whole files and a rerun computes just the frames that are missing; the manifest is
+written with the first map, so a command that fails before computing anything leaves nothing.
 """
 
 from __future__ import annotations
@@ -44,15 +48,33 @@ def check_frame_id(frame_id: str) -> str:
     return frame_id
 
 
-def cache_directory(seq_path: str | os.PathLike, seq_name: str, teacher_name: str, cache_dir: str | os.PathLike = "") -> Path:
-    """Where the pseudo-depth of one sequence from one teacher lives (see the module docstring)."""
+def default_cache_dir() -> Path:
+    """The user's pseudo-depth cache root (see the module docstring)."""
+    env = os.environ.get("SCVO_CACHE_DIR")
+    if env:
+        return Path(env) / "pseudo_depth"
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "scvo" / "pseudo_depth"
+
+
+def legacy_cache_directory(seq_path: str | os.PathLike, teacher_name: str) -> Path:
+    """Where earlier versions cached beside the sequence (read if present, never created)."""
     seq_path = Path(seq_path)
-    if cache_dir:
-        digest = hashlib.sha1(str(seq_path.resolve()).encode()).hexdigest()[:8]
-        return Path(cache_dir) / f"{_safe_name(seq_name)}-{digest}" / teacher_name
     if seq_path.is_dir():
         return seq_path / "pseudo_depth_cache" / teacher_name
     return seq_path.parent / f"{seq_path.name}.pseudo_depth_cache" / teacher_name
+
+
+def cache_directory(seq_path: str | os.PathLike, seq_name: str, teacher_name: str, cache_dir: str | os.PathLike = "") -> Path:
+    """Where the pseudo-depth of one sequence from one teacher lives (see the module docstring)."""
+    seq_path = Path(seq_path)
+    if not cache_dir:
+        legacy = legacy_cache_directory(seq_path, teacher_name)
+        if (legacy / MANIFEST).is_file():
+            return legacy
+        cache_dir = default_cache_dir()
+    digest = hashlib.sha1(str(seq_path.resolve()).encode()).hexdigest()[:8]
+    return Path(cache_dir) / f"{_safe_name(seq_name)}-{digest}" / teacher_name
 
 
 def _atomic_write_bytes(path: Path, write) -> None:
@@ -219,18 +241,9 @@ def compute_pseudo_depth(seq, teacher, cache: PseudoDepthCache, *, storage_size:
                 f"{', '.join(_differences(old, manifest))}; pass --overwrite (overwrite=True) to replace it, "
                 "or use another cache dir / teacher name"
             )
-    if overwrite:
-        cache.clear()
-    try:
-        cache.write_manifest(manifest)
-    except PermissionError:
-        raise PermissionError(
-            f"cannot write pseudo-depth to {cache.directory} (permission denied); use --cache-dir DIR"
-        ) from None
-
     frame_ids = [check_frame_id(seq.frame_id(i)) for i in range(len(seq))]
-    todo = cache.missing(frame_ids)
-    bound = teacher.for_sequence(seq)
+    todo = frame_ids if overwrite else cache.missing(frame_ids)
+    bound = teacher.for_sequence(seq)  # a teacher that cannot serve this sequence fails before any write
     if hasattr(bound, "missing"):  # a folder teacher: every map must exist before anything is written
         absent = bound.missing(todo)
         if absent:
@@ -241,8 +254,25 @@ def compute_pseudo_depth(seq, teacher, cache: PseudoDepthCache, *, storage_size:
             )
     todo_set = set(todo)
     indices = [i for i, f in enumerate(frame_ids) if f in todo_set]
+    started = False
     for i in tqdm(indices, desc=f"pseudo-depth {teacher.name} {seq.name}", unit="frame", disable=not progress or not indices):
         image = seq[i].image if bound.needs_image else None
         depth_like = bound.predict(image, frame_ids[i])
+        if not started:  # the first map exists: now the cache may be (re)started on disk
+            _start(cache, manifest, overwrite)
+            started = True
         cache.save(frame_ids[i], _resize_map(depth_like, size))
+    if not started and old is None:
+        _start(cache, manifest, overwrite)  # nothing to compute (an empty todo): still a valid cache
     return PseudoDepthRun(cache.directory, computed=len(indices), skipped=len(frame_ids) - len(indices))
+
+
+def _start(cache: PseudoDepthCache, manifest: dict, overwrite: bool) -> None:
+    try:
+        if overwrite:
+            cache.clear()
+        cache.write_manifest(manifest)
+    except PermissionError:
+        raise PermissionError(
+            f"cannot write pseudo-depth to {cache.directory} (permission denied); use --cache-dir DIR"
+        ) from None
