@@ -152,7 +152,8 @@ def diagnose(ckpt_path: Path, test_seq: Path, work: Path, args) -> dict:
     dcfg.pseudo_depth.teacher = "synthetic"
     dcfg.pseudo_depth.compute_missing = True
     splits = build_datasets(dcfg, require_pseudo_depth=True, progress=False)
-    loader = make_loader(splits.train, 4, shuffle=False, num_workers=0, drop_last=False)
+    # in-sample: these are the snippets the checkpoint trained on, with their ground truth
+    loader = make_loader(splits.train.with_ground_truth(), 4, shuffle=False, num_workers=0, drop_last=False)
     loss_cfg = dataclasses.replace(LossConfig(mode="v3"), num_scales=1)
     dn, pn = ckpt.depth_net.eval(), ckpt.pose_net.eval()
     g = torch.Generator().manual_seed(0)

@@ -40,8 +40,12 @@ def test_samples_deterministic_and_augmented(tmp_path, kitchen_path):
     assert s["tgt"].shape == (3, 64, 96) and s["refs"].shape == (2, 3, 64, 96)
     assert s["tgt"].dtype == torch.float32 and 0.0 <= s["tgt"].min() and s["tgt"].max() <= 1.0
     assert s["K"].shape == (3, 3) and s["K"].dtype == torch.float32
-    assert "pseudo_depth" not in s and "depth_gt" not in s
-    assert s["T_ref_tgt_gt"].shape == (2, 4, 4) and bool(s["has_pose_gt"])
+    assert "pseudo_depth" not in s
+    assert not {"depth_gt", "mask", "T_ref_tgt_gt", "has_pose_gt"} & set(s)  # no ground truth in training samples
+    # the same snippet with ground truth, for evaluation: identical images and K, plus the poses
+    g = ds.with_ground_truth()[3]
+    assert torch.equal(g["tgt"], s["tgt"]) and torch.equal(g["K"], s["K"])
+    assert g["T_ref_tgt_gt"].shape == (2, 4, 4) and bool(g["has_pose_gt"])
     # K is the one the drawn augmentation implies
     p = ds.params_for(3, 0)
     cache = splits.sequences[0]
@@ -121,7 +125,8 @@ def test_sequence_split_mixes_datasets(tmp_path, kitchen_path, shared_data):
                sequences=[SequenceSpec(kitchen_path, {"start": 220, "end": 235}), SequenceSpec(kitti, {"end": 12})])
     splits = build_datasets(cfg, progress=False)
     assert set(splits.train.index[:, 0].tolist()) == {0} and set(splits.val.index[:, 0].tolist()) == {1}
-    kitchen_sample, kitti_sample = splits.train[0], splits.val[0]
+    assert "depth_gt" not in splits.train[0]
+    kitchen_sample, kitti_sample = splits.train.with_ground_truth()[0], splits.val[0]
     assert bool(kitchen_sample["has_depth_gt"]) and not bool(kitti_sample["has_depth_gt"])
     assert float(kitti_sample["depth_gt"].abs().sum()) == 0.0
     batch = default_collate([kitchen_sample, kitti_sample])  # samples from both sequences collate

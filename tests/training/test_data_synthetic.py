@@ -49,7 +49,7 @@ def _photometric_error(sample, K=None, T=None):
 
 @pytest.mark.parametrize("resize", ["stretch", "crop"])
 def test_augmented_samples_are_geometrically_consistent(synth_seq, tmp_path, resize):
-    ds = build_datasets(_cfg(synth_seq, tmp_path, resize=resize), progress=False).train
+    ds = build_datasets(_cfg(synth_seq, tmp_path, resize=resize), progress=False).train.with_ground_truth()
     assert bool(ds[0]["has_pose_gt"]) and bool(ds[0]["has_depth_gt"]) and bool(ds[0]["has_mask"])
     flips = 0
     mirror = torch.diag(torch.tensor([-1.0, 1, 1, 1]))
@@ -74,7 +74,7 @@ def test_augmented_samples_are_geometrically_consistent(synth_seq, tmp_path, res
 def test_synthetic_pseudo_depth_is_aligned_and_not_jittered(synth_seq, tmp_path, resize):
     cfg = _cfg(synth_seq, tmp_path, resize=resize)
     splits = build_datasets(cfg, require_pseudo_depth=True, progress=False)
-    ds = splits.train
+    ds = splits.train.with_ground_truth()
     assert ds.with_pseudo_depth
     jitter = dataclasses.replace(cfg.augment, color_jitter=ColorJitterConfig(enabled=True, brightness=0.4, hue=0.1))
     ds_jit = build_datasets(dataclasses.replace(cfg, augment=jitter), progress=False).train
@@ -89,6 +89,21 @@ def test_synthetic_pseudo_depth_is_aligned_and_not_jittered(synth_seq, tmp_path,
         assert flipped_corr < corr - 0.1  # ... and a mirrored map would not
         assert torch.equal(sj["pseudo_depth"], s["pseudo_depth"]) and torch.equal(sj["K"], s["K"])
         assert not torch.equal(sj["tgt"], s["tgt"])  # jitter changed the colours only
+
+
+def test_ground_truth_only_in_the_validation_split(synth_seq, tmp_path):
+    # the synthetic sequence has depth, masks and poses: the validation split carries all three, the
+    # training split none (no loss can read them), and with_ground_truth() adds them for evaluation
+    splits = build_datasets(_cfg(synth_seq, tmp_path, val_split="range", val_fraction=0.3), progress=False)
+    gt_keys = {"depth_gt", "has_depth_gt", "mask", "has_mask", "T_ref_tgt_gt", "has_pose_gt"}
+    for i in range(len(splits.train)):
+        assert not gt_keys & set(splits.train[i]), i
+    v = splits.val[0]
+    assert gt_keys <= set(v) and bool(v["has_depth_gt"]) and bool(v["has_mask"]) and bool(v["has_pose_gt"])
+    assert float(v["depth_gt"].max()) > 0
+    assert gt_keys <= set(splits.train.with_ground_truth()[0])
+    batch = next(iter(torch.utils.data.DataLoader(splits.train, batch_size=2)))
+    assert not gt_keys & set(batch)
 
 
 def test_missing_synthetic_pseudo_depth(synth_seq, tmp_path):

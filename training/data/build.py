@@ -71,7 +71,8 @@ def _pseudo_depth_arrays(cfg: DataConfig, opened, cached, require: bool, progres
 
 def build_datasets(cfg: DataConfig, *, require_pseudo_depth: bool = False, progress: bool = True,
                    open_fn=None) -> DataSplits:
-    """Build the train (augmented) and validation (not augmented; None for val_split 'none') datasets.
+    """Build the train (augmented, no ground truth in its samples) and validation (not augmented, with
+    ground truth; None for val_split 'none') datasets.
 
     ``require_pseudo_depth``: the training mode needs pseudo-depth (V3); frames without it are a
     PseudoDepthMissing error naming the count, the first frames and the command that fills the cache.
@@ -112,10 +113,11 @@ def build_datasets(cfg: DataConfig, *, require_pseudo_depth: bool = False, progr
             f"{k}; raise val_fraction or hold out a longer sequence"
         )
     pseudo = _pseudo_depth_arrays(cfg, opened, cached, require_pseudo_depth, progress)
+    # ground truth (depth, masks, poses) only in the validation split: no training batch carries it
     train = SnippetDataset(cached, train_index, cfg, augment=cfg.augment.enabled, pseudo_depth=pseudo)
     val = None
     if cfg.val_split != "none":
-        val = SnippetDataset(cached, snippet_index(val_t), cfg, augment=False, pseudo_depth=pseudo)
+        val = SnippetDataset(cached, snippet_index(val_t), cfg, augment=False, pseudo_depth=pseudo, ground_truth=True)
     possible = [len(snippet_targets(len(c), k)) for c in cached]
     kept = [int(kp.sum()) if kp is not None else p for kp, p in zip(keeps, possible)]
     return DataSplits(train, val, cached, kept, possible)

@@ -101,7 +101,7 @@ class DataConfig:
     val_sequences: list[str] = field(default_factory=list)  # "sequence": paths or names held out
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     pseudo_depth: PseudoDepthConfig = field(default_factory=PseudoDepthConfig)
-    load_depth_gt: bool = True  # ground-truth depth / masks in samples, for evaluation and logging only
+    load_depth_gt: bool = True  # ground-truth depth / masks in validation samples (never in training samples)
     load_masks: bool = True
     cache_dir: str = ""  # decoded-frame cache; "" = $SCVO_CACHE_DIR or ~/.cache/scvo/frames
     cache_scale: float = 0.0  # cache at training size x this; 0 = augment.scale_max (crops keep detail)

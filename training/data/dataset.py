@@ -4,14 +4,17 @@ A sample is a dict:
 - ``tgt`` (3, H, W) float32 in [0, 1]; ``refs`` (2, 3, H, W): frames t - k and t + k, in that order;
 - ``K`` (3, 3) float32, the intrinsics of these (augmented) images;
 - ``pseudo_depth`` (1, H, W) float32 of the target, when the data has a teacher (depth-like, median ~1);
+- ``index`` (the dataset index), ``sequence`` and ``frame`` (which target it is), ``flipped``.
+
+Ground truth only in a dataset built with ``ground_truth=True`` (the validation split of
+``build_datasets``, or ``train.with_ground_truth()`` for an in-sample evaluation): the training
+split's samples carry none of the following, so no loss can read them.
 - ``depth_gt`` (1, H, W) float32 metres (0 = invalid) and ``has_depth_gt``; ``mask`` (1, H, W) float32
-  (1 = moving object) and ``has_mask`` — when some sequence has them; zeros (and False) for sequences
-  that do not, so batches mixing sequences still collate. Evaluation and logging only: no loss may
-  use them;
+  (1 = moving object) and ``has_mask`` — when some sequence has them (and ``load_depth_gt`` /
+  ``load_masks``); zeros (and False) for sequences that do not, so batches mixing sequences still collate;
 - ``T_ref_tgt_gt`` (2, 4, 4) float32 ground-truth relative poses of the two references (mirrored,
   S T S with S = diag(-1, 1, 1, 1), when the snippet is flipped) and ``has_pose_gt`` — when some
-  sequence has ground truth; identity (and False) where a pose is missing. Evaluation only;
-- ``index`` (the dataset index), ``sequence`` and ``frame`` (which target it is), ``flipped``.
+  sequence has ground truth; identity (and False) where a pose is missing.
 
 Augmentation is drawn from ``np.random.default_rng([seed, epoch, index])``: the same (seed, epoch,
 index) gives the same sample in any process, worker or DDP rank. The epoch comes with the index
@@ -35,7 +38,7 @@ class SnippetDataset(Dataset):
     """Map-style dataset over an index of (sequence, target) pairs (see the module docstring)."""
 
     def __init__(self, sequences: list[CachedSequence], index: np.ndarray, cfg: DataConfig, *, augment: bool,
-                 pseudo_depth: list[str | None] | None = None, seed: int | None = None):
+                 pseudo_depth: list[str | None] | None = None, seed: int | None = None, ground_truth: bool = False):
         self.sequences = sequences
         self.index = np.asarray(index, dtype=np.int64).reshape(-1, 2)
         self.cfg = cfg
@@ -47,13 +50,22 @@ class SnippetDataset(Dataset):
             raise ValueError("pseudo_depth must name one array per sequence")
         self.seed = cfg.seed if seed is None else int(seed)
         self.epoch = 0
-        self.with_depth_gt = cfg.load_depth_gt and any(s.has_depth for s in sequences)
-        self.with_masks = cfg.load_masks and any(s.has_masks for s in sequences)
+        self.ground_truth = bool(ground_truth)  # evaluation data only: never for the training split
+        self.with_depth_gt = self.ground_truth and cfg.load_depth_gt and any(s.has_depth for s in sequences)
+        self.with_masks = self.ground_truth and cfg.load_masks and any(s.has_masks for s in sequences)
         self.with_pseudo_depth = pseudo_depth is not None and all(p is not None for p in pseudo_depth)
-        self.with_poses = any(s.has_poses for s in sequences)
+        self.with_poses = self.ground_truth and any(s.has_poses for s in sequences)
 
     def __len__(self) -> int:
         return len(self.index)
+
+    def with_ground_truth(self) -> "SnippetDataset":
+        """The same snippets, augmentation and seed, with ground truth in every sample: for evaluating
+        on these snippets (in-sample when this is the training split) and tests, never for training."""
+        ds = SnippetDataset(self.sequences, self.index, self.cfg, augment=self.augment, pseudo_depth=self.pseudo_depth,
+                            seed=self.seed, ground_truth=True)
+        ds.epoch = self.epoch
+        return ds
 
     def set_epoch(self, epoch: int) -> None:
         """The epoch used for plain integer indices (no effect on keys that carry their epoch)."""

@@ -31,7 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from depth.geometry import scale_intrinsics
+from scvo_base.intrinsics import scale_intrinsics
 
 CACHE_VERSION = 1
 _FLUSH_EVERY = 32
