@@ -99,6 +99,11 @@ def signed_depth_difference(
     db = _depth(depth_b, cfg, "signed_depth_difference: depth_b")
     if da.shape != db.shape:
         raise ValueError(f"signed_depth_difference: depth shapes differ: {da.shape} vs {db.shape}")
+    return _signed_depth_difference(da, db, T_b_a, K, cfg)
+
+
+def _signed_depth_difference(da: np.ndarray, db: np.ndarray, T_b_a, K, cfg: DynamicMaskConfig) -> np.ndarray:
+    """``signed_depth_difference`` for depths already cleaned by ``_depth``."""
     # Nearest surface of b in a small window: at a depth edge the nearer side wins (never "see-through").
     db_min = cv2.erode(np.where(db > 0, db, np.float32(np.inf)), np.ones((cfg.edge_window_px,) * 2, np.uint8))
     db_min = np.where(np.isfinite(db_min), db_min, np.float32(0))
@@ -162,9 +167,10 @@ def _upsample(x: np.ndarray, shape: tuple[int, int], scale: int) -> np.ndarray:
     if scale == 1:
         return x
     src = x.view(np.uint8) if x.dtype == bool else x
-    up = cv2.resize(src, (x.shape[1] * scale, x.shape[0] * scale), interpolation=cv2.INTER_NEAREST).view(x.dtype)
+    up = cv2.resize(src, (x.shape[1] * scale, x.shape[0] * scale), interpolation=cv2.INTER_NEAREST)
     h, w = shape
-    return np.pad(up, ((0, h - up.shape[0]), (0, w - up.shape[1])), mode="edge")
+    up = cv2.copyMakeBorder(up, 0, h - up.shape[0], 0, w - up.shape[1], cv2.BORDER_REPLICATE)
+    return up.view(x.dtype)
 
 
 def dynamic_mask(
@@ -197,8 +203,8 @@ def dynamic_mask(
     K_l = intrinsics_pyramid(K, cfg.halvings + 1)[-1]
     scale = 2**cfg.halvings
     T_kf_cur = np.linalg.inv(T_cur_kf)
-    ddiff_cur = signed_depth_difference(dc, dk, T_kf_cur, K_l, cfg)
-    ddiff_kf = signed_depth_difference(dk, dc, T_cur_kf, K_l, cfg)
+    ddiff_cur = _signed_depth_difference(dc, dk, T_kf_cur, K_l, cfg)
+    ddiff_kf = _signed_depth_difference(dk, dc, T_cur_kf, K_l, cfg)
     with np.errstate(invalid="ignore"):
         raw_cur = ddiff_cur > cfg.ddiff_threshold
         raw_kf = ddiff_kf > cfg.ddiff_threshold

@@ -15,8 +15,10 @@ Arrays are float32 (depths, points, pixels); K and T may be float64 and are appl
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 _MIN_Z = 1e-3
@@ -39,12 +41,8 @@ def _T(T) -> np.ndarray:
 
 def pixel_rays(height: int, width: int, K) -> np.ndarray:
     """K^-1 [u, v, 1]^T for every pixel: (H, W, 3) float32 (the point at depth 1)."""
-    K = _K(K)
-    fx, fy, cx, cy, s = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
-    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    y = (v - cy) / fy
-    x = (u - cx - s * y) / fx
-    return np.stack([x, y, np.ones_like(x)], axis=-1).astype(np.float32)
+    u, v = _pixel_grid(height, width)
+    return backproject_pixels(u, v, np.ones_like(u), K)
 
 
 def backproject(depth: np.ndarray, K) -> np.ndarray:
@@ -95,6 +93,15 @@ class Reprojection:
     valid: np.ndarray  # bool: in front of b's camera and inside b's image (a's depth may still be 0)
 
 
+@functools.lru_cache(maxsize=8)
+def _pixel_grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) pixel coordinates (H, W) float32, read-only (cached: the VO loop reuses a few sizes)."""
+    v, u = np.mgrid[0:height, 0:width].astype(np.float32)
+    u.setflags(write=False)
+    v.setflags(write=False)
+    return u, v
+
+
 def reproject_depth(depth_a: np.ndarray, T_b_a, K, K_b=None, shape_b: tuple[int, int] | None = None) -> Reprojection:
     """Back-project frame a with its depth, move by ``T_b_a``, project into b (``K_b``, default K;
     b's image size ``shape_b``, default a's)."""
@@ -102,15 +109,18 @@ def reproject_depth(depth_a: np.ndarray, T_b_a, K, K_b=None, shape_b: tuple[int,
     if d.ndim != 2:
         raise ValueError(f"depth_a must be (H, W), got shape {d.shape}")
     T = _T(T_b_a)
+    Ka = _K(K)
     Kb = _K(K if K_b is None else K_b)
     h, w = shape_b if shape_b is not None else d.shape
-    # K_b (R K^-1 [u v 1] d + t) in one (HW, 3) x (3, 3) product
-    M = (Kb @ T[:3, :3]).astype(np.float32)
-    q = pixel_rays(d.shape[0], d.shape[1], K) * d[..., None]
-    q = q @ M.T + (Kb @ T[:3, 3]).astype(np.float32)
-    z = q[..., 2]
+    # K_b (R d K_a^-1 [u v 1] + t) = d (A [u v 1]) + c with A = K_b R K_a^-1: per channel, elementwise
+    # (a batched (H, W, 3) x (3, 3) matmul is ~20x slower in numpy)
+    A = (Kb @ T[:3, :3] @ np.linalg.inv(Ka)).astype(np.float32)
+    c = (Kb @ T[:3, 3]).astype(np.float32)
+    u0, v0 = _pixel_grid(*d.shape)
+    z = d * (A[2, 0] * u0 + A[2, 1] * v0 + A[2, 2]) + c[2]
     iz = np.float32(1) / np.maximum(z, np.float32(_MIN_Z))
-    u, v = q[..., 0] * iz, q[..., 1] * iz
+    u = (d * (A[0, 0] * u0 + A[0, 1] * v0 + A[0, 2]) + c[0]) * iz
+    v = (d * (A[1, 0] * u0 + A[1, 1] * v0 + A[1, 2]) + c[1]) * iz
     tol = np.float32(_TOL)
     valid = (z > _MIN_Z) & (u >= -tol) & (u <= w - 1 + tol) & (v >= -tol) & (v <= h - 1 + tol)
     return Reprojection(u, v, z, valid)
@@ -120,6 +130,14 @@ def sample_nearest(image: np.ndarray, u: np.ndarray, v: np.ndarray, valid: np.nd
     """``image`` (H, W[, C]) at the nearest pixel centre of (u, v); 0 outside (or where not ``valid``)."""
     img = np.asarray(image)
     h, w = img.shape[:2]
+    if (
+        img.ndim == 2 and img.dtype in (np.float32, np.uint8) and max(h, w) < 32767
+        and isinstance(u, np.ndarray) and u.dtype == np.float32 and u.ndim == 2
+        and isinstance(v, np.ndarray) and v.dtype == np.float32 and v.shape == u.shape
+    ):
+        # OpenCV's nearest remap rounds half to even too, and reads 0 outside (NaN included)
+        out = cv2.remap(img, u, v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return out if valid is None else np.where(valid, out, np.zeros((), img.dtype))
     ui = np.rint(u)
     vi = np.rint(v)
     inside = (ui >= 0) & (ui <= w - 1) & (vi >= 0) & (vi <= h - 1)

@@ -91,3 +91,16 @@ def test_transform_points_and_shape_errors():
         ng.transform_points(np.eye(3), p)
     with pytest.raises(ValueError, match="depth must be"):
         ng.backproject(np.zeros((2, 3, 4)), K)
+
+
+def test_sample_nearest_remap_path_equals_the_numpy_path():
+    rng = np.random.default_rng(5)
+    img = rng.uniform(0, 5, size=(30, 40)).astype(np.float32)
+    u = rng.uniform(-3, 43, size=(20, 25)).astype(np.float32)
+    v = rng.uniform(-3, 33, size=(20, 25)).astype(np.float32)
+    u[0, :5] = [0.5, 1.5, 2.5, -0.5, 39.5]  # ties
+    u[1, 0] = np.nan
+    valid = rng.random(u.shape) < 0.8
+    fast = ng.sample_nearest(img, u, v, valid)  # cv2.remap (2-D float32 maps)
+    slow = ng.sample_nearest(img, u.ravel(), v.ravel(), valid.ravel()).reshape(u.shape)  # numpy (1-D)
+    np.testing.assert_array_equal(fast, slow)

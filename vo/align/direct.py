@@ -57,6 +57,7 @@ from vo.align.result import (
     pose_error,
     se3_retract,
 )
+from vo.geometry import backproject_pixels
 
 
 @dataclass
@@ -83,9 +84,14 @@ class AlignConfig:
     min_sigma_photometric: float = 2e-3  # floors of the robust scales (noise-free synthetic data)
     min_sigma_geometric: float = 5e-4
     inlier_sigma: float = 3.0  # a point is an inlier when every residual is within this many scales
-    # solver
+    # solver: Levenberg-Marquardt, H + lambda diag(H); lambda shrinks after a step that lowers the
+    # cost and grows after one that does not; past lm_lambda_max no step descends: a failure.
     lm_lambda_init: float = 1e-4
     lm_lambda_max: float = 1e3
+    lm_lambda_min: float = 1e-9
+    lm_lambda_decrease: float = 0.25  # factor after an accepted step
+    lm_lambda_increase: float = 8.0  # factor after a rejected step
+    min_level_points: int = 30  # residuals a level needs to be solved (a coarser one is skipped below it)
     step_tol_translation: float = 1e-4  # depth units; a level stops when a step is smaller
     step_tol_rotation: float = 1e-4  # rad
     information_scale: float = 1.0  # multiplies the Gauss-Newton information (pixels are correlated)
@@ -111,6 +117,18 @@ class AlignConfig:
             raise ValueError(f"AlignConfig.robust_loss must be 'huber', 'cauchy' or 'tukey', got {self.robust_loss!r}")
         if not (self.use_photometric or self.use_geometric):
             raise ValueError("AlignConfig: at least one of use_photometric / use_geometric must be true")
+        if not (0 < self.lm_lambda_decrease < 1 < self.lm_lambda_increase):
+            raise ValueError(
+                "AlignConfig: need 0 < lm_lambda_decrease < 1 < lm_lambda_increase, got "
+                f"{self.lm_lambda_decrease}, {self.lm_lambda_increase}"
+            )
+        if not (0 < self.lm_lambda_min <= self.lm_lambda_init <= self.lm_lambda_max):
+            raise ValueError(
+                "AlignConfig: need 0 < lm_lambda_min <= lm_lambda_init <= lm_lambda_max, got "
+                f"{self.lm_lambda_min}, {self.lm_lambda_init}, {self.lm_lambda_max}"
+            )
+        if self.min_level_points < 8:
+            raise ValueError(f"AlignConfig.min_level_points must be >= 8 (8 unknowns), got {self.min_level_points}")
 
 
 # --- keyframe side ---------------------------------------------------------------------------------
@@ -229,7 +247,7 @@ def prepare_reference(
         vv, uu = np.divmod(idx, w)
         z = dep.reshape(-1)[idx].astype(np.float32)
         fx, fy, cx, cy = Kl[0, 0], Kl[1, 1], Kl[0, 2], Kl[1, 2]
-        X = np.stack([(uu - cx) / fx * z, (vv - cy) / fy * z, z], axis=1).astype(np.float32)
+        X = backproject_pixels(uu, vv, z, Kl)
         gxs, gys = gx.reshape(-1)[idx], gy.reshape(-1)[idx]
         # d I(pi(X)) / dX = grad I · dpi/dX; then [c, X x c] is the derivative w.r.t. (v, w).
         iz = 1.0 / z
@@ -322,18 +340,18 @@ def evaluate_residuals(
 
     Public for tests and diagnostics (the information-matrix test differentiates it numerically).
     """
-    R = T_cur_kf[:3, :3].astype(np.float32)
-    t = T_cur_kf[:3, 3].astype(np.float32)
+    K = level.K
+    R = T_cur_kf[:3, :3]
     X = level.points
-    Y = X @ R.T + t
-    z = Y[:, 2]
+    # K (R X + t) in one product: (u z, v z, z)
+    q = X @ (K @ R).astype(np.float32).T + (K @ T_cur_kf[:3, 3]).astype(np.float32)
+    z = q[:, 2]
     front = z > 0.5 * cfg.min_depth
     zs = np.where(front, z, np.float32(1))  # safe divisor; points behind are masked out
     iz = 1.0 / zs
-    K = level.K
-    fx, fy = np.float32(K[0, 0]), np.float32(K[1, 1])
-    u = fx * Y[:, 0] * iz + np.float32(K[0, 2])
-    v = fy * Y[:, 1] * iz + np.float32(K[1, 2])
+    fx, fy, cx, cy = np.float32(K[0, 0]), np.float32(K[1, 1]), np.float32(K[0, 2]), np.float32(K[1, 2])
+    u = q[:, 0] * iz
+    v = q[:, 1] * iz
     corners, wts, inside = bilinear_gather(stack, u, v)
     valid = inside & front
     if exclude is not None:
@@ -366,8 +384,8 @@ def evaluate_residuals(
             dr_dY = np.empty((n, 3), np.float32)
             dr_dY[:, 0] = gu * fx * iz * k
             dr_dY[:, 1] = gv * fy * iz * k
-            dr_dY[:, 2] = -(gu * fx * Y[:, 0] + gv * fy * Y[:, 1]) * iz * iz * k - dc * inv
-            c = dr_dY @ R  # chain through Y = R (X + v + w x X) + t
+            dr_dY[:, 2] = -(gu * (u - cx) + gv * (v - cy)) * iz * k - dc * inv  # fx Y_x / z = u - cx
+            c = dr_dY @ R.astype(np.float32)  # chain through Y = R (X + v + w x X) + t
             J_geo = np.zeros((n, 8), np.float32)
             J_geo[:, :3] = c
             J_geo[:, 3:6] = _cross(X, c)
@@ -521,6 +539,136 @@ def align(
     return align_prepared(reference, frame, T_kf_cur_init, cfg, exclude_mask, brightness_init)
 
 
+@dataclass
+class LevelSolve:
+    """The outcome of Levenberg-Marquardt on one pyramid level."""
+
+    T_cur_kf: np.ndarray
+    brightness: np.ndarray  # (a, b)
+    residuals: Residuals | None  # at the final estimate (None when the level had too few points)
+    scales: Scales | None
+    iterations: int
+    status: Literal["converged", "max_iterations", "too_few_pixels", "no_descent", "not_finite"]
+
+
+def solve_level(
+    ref_l: ReferenceLevel,
+    stack: np.ndarray,
+    T_cur_kf: np.ndarray,
+    brightness: np.ndarray,
+    cfg: AlignConfig,
+    iterations: int,
+    exclude: np.ndarray | None = None,
+) -> LevelSolve:
+    """Levenberg-Marquardt on one level from (T_cur_kf, brightness).
+
+    Status: "converged" (a step below the tolerances), "max_iterations", "too_few_pixels" (fewer
+    than ``cfg.min_level_points`` residuals at the start), "no_descent" (lambda passed
+    ``lm_lambda_max``: no step lowers the cost), "not_finite" (a singular or non-finite system).
+    """
+    n_points = len(ref_l.points)
+    T, ab = T_cur_kf, np.asarray(brightness, dtype=np.float64)
+    res = evaluate_residuals(ref_l, stack, T, tuple(ab), cfg, exclude)
+    if _count(res) < cfg.min_level_points:
+        return LevelSolve(T, ab, None, None, 0, "too_few_pixels")
+    sc = robust_scales(res, cfg)
+    cost = _cost(res, sc, ab, cfg, n_points)
+    lam = cfg.lm_lambda_init
+    done = 0
+    for _ in range(iterations):
+        done += 1
+        H, g = _normal_equations(res, sc, ab, cfg)
+        Hd = H + lam * np.diag(np.diag(H)) + 1e-12 * np.eye(8)
+        try:
+            step = -np.linalg.solve(Hd, g)
+        except np.linalg.LinAlgError:
+            return LevelSolve(T, ab, res, sc, done, "not_finite")
+        if not np.all(np.isfinite(step)):
+            return LevelSolve(T, ab, res, sc, done, "not_finite")
+        small = np.linalg.norm(step[:3]) < cfg.step_tol_translation and np.linalg.norm(step[3:6]) < cfg.step_tol_rotation
+        T_new = T @ se3_retract(step[:3], step[3:6])
+        ab_new = ab + step[6:] if cfg.affine_brightness else ab
+        res_new = evaluate_residuals(ref_l, stack, T_new, tuple(ab_new), cfg, exclude)
+        ok_new = _count(res_new) >= cfg.min_level_points
+        cost_new = _cost(res_new, sc, ab_new, cfg, n_points) if ok_new else np.inf
+        if cost_new <= cost:
+            T, ab, res = T_new, ab_new, res_new
+            sc = robust_scales(res, cfg)
+            cost = _cost(res, sc, ab, cfg, n_points)
+            lam = max(lam * cfg.lm_lambda_decrease, cfg.lm_lambda_min)
+            if small:
+                return LevelSolve(T, ab, res, sc, done, "converged")
+        elif small:
+            # a negligible step that does not lower the cost (float32 rounding): at the minimum
+            return LevelSolve(T, ab, res, sc, done, "converged")
+        else:
+            lam *= cfg.lm_lambda_increase
+            if lam > cfg.lm_lambda_max:
+                return LevelSolve(T, ab, res, sc, done, "no_descent")
+    return LevelSolve(T, ab, res, sc, done, "max_iterations")
+
+
+def _quality_gate(
+    res: Residuals, sc: Scales, ab: np.ndarray, T_kf_cur: np.ndarray, T_init: np.ndarray, cfg: AlignConfig
+) -> tuple[str | None, dict, np.ndarray, np.ndarray]:
+    """Statistics of the finest level at the final estimate and the first test they fail (None: pass).
+
+    Returns (reason, stats for ``AlignResult``, inlier and outlier bool arrays over the points).
+    """
+    n_points = len(res.valid)
+    valid_ratio = float(res.valid.mean()) if n_points else 0.0
+    inl, outl = _inliers(res, sc, cfg)
+    n_in = int(inl.sum())
+    n_used = n_in + int(outl.sum())
+    inlier_ratio = n_in / max(n_used, 1)
+    r_photo_in = res.r_photo[res.m_photo & inl]
+    r_geo_in = res.r_geo[res.m_geo & inl]
+    stats = dict(
+        inlier_ratio=inlier_ratio,
+        valid_ratio=valid_ratio,
+        photometric_rms=float(np.sqrt(np.mean(r_photo_in**2))) if len(r_photo_in) else float("nan"),
+        geometric_rms=float(np.sqrt(np.mean(r_geo_in**2))) if len(r_geo_in) else float("nan"),
+        num_points=n_used,
+        brightness=(float(ab[0]), float(ab[1])),
+    )
+    reason = None
+    lo, hi = cfg.brightness_gain_range
+    if not (np.all(np.isfinite(T_kf_cur)) and np.all(np.isfinite(ab))):
+        reason = "not_finite"
+    elif n_used < cfg.min_valid_points or valid_ratio < cfg.min_valid_ratio:
+        reason = "too_few_pixels"
+    else:
+        dt, dr = pose_error(T_kf_cur, T_init)
+        if dt > cfg.max_translation_change or dr > cfg.max_rotation_change_deg or not (lo <= ab[0] <= hi):
+            reason = "diverged"
+        elif (res.m_photo.any() and _abs_median(res.r_photo[res.m_photo]) > cfg.max_photometric_median) or (
+            res.m_geo.any() and _abs_median(res.r_geo[res.m_geo]) > cfg.max_geometric_median
+        ):
+            reason = "high_residual"
+        elif inlier_ratio < cfg.min_inlier_ratio:
+            reason = "low_inliers"
+    return reason, stats, inl, outl
+
+
+def alignment_information(res: Residuals, sc: Scales, ab: np.ndarray, T_kf_cur: np.ndarray, cfg: AlignConfig) -> np.ndarray:
+    """Gauss-Newton information of the pose at the final estimate, the brightness parameters
+    marginalised (Schur complement), in GTSAM's convention and scaled by ``information_scale``."""
+    H, _ = _normal_equations(res, sc, ab, cfg)
+    Hpp, Hpa, Haa = H[:6, :6], H[:6, 6:], H[6:, 6:]
+    info_left = Hpp - Hpa @ np.linalg.solve(Haa, Hpa.T) if cfg.affine_brightness else Hpp
+    return cfg.information_scale * information_left_to_gtsam(info_left, T_kf_cur, order="vw")
+
+
+def _point_masks(level0: ReferenceLevel, shape: tuple[int, int], *selections: np.ndarray) -> list[np.ndarray]:
+    """Full-resolution keyframe-pixel masks of subsets of the finest level's points."""
+    out = []
+    for sel in selections:
+        m = np.zeros(shape, bool)
+        m[level0.uv[sel, 1], level0.uv[sel, 0]] = True
+        out.append(m)
+    return out
+
+
 def align_prepared(
     reference: AlignmentReference,
     frame: AlignmentFrame,
@@ -529,7 +677,12 @@ def align_prepared(
     exclude_mask: np.ndarray | None = None,
     brightness_init: tuple[float, float] | None = None,
 ) -> AlignResult:
-    """``align`` for a frame already passed through ``prepare_frame``."""
+    """``align`` for a frame already passed through ``prepare_frame``.
+
+    Coarse to fine: each level starts where the coarser one ended (a coarse level with too few
+    points is skipped); the finest level's outcome decides. Its own failure (too few points, no
+    descent, a singular system) fails the alignment, then the quality gate, then the information.
+    """
     cfg = cfg or AlignConfig()
     t0 = time.perf_counter()
     T_init = np.asarray(T_kf_cur_init, dtype=np.float64)
@@ -551,110 +704,33 @@ def align_prepared(
     T = invert_se3(T_init)  # T_cur_kf: the warp direction of the residuals
     ab = np.array(brightness_init if (brightness_init and cfg.affine_brightness) else (1.0, 0.0), dtype=np.float64)
     total_iters = 0
-    converged = False
-    res = sc = None
+    n_points = len(reference.levels[0].points)
     for lvl in range(cfg.levels - 1, -1, -1):
-        ref_l, stack = reference.levels[lvl], frame.stacks[lvl]
-        ex_l = exs[lvl]
-        res = evaluate_residuals(ref_l, stack, T, tuple(ab), cfg, ex_l)
-        if _count(res) < 30:  # too little overlap at this level; the finest level decides about failure
-            if lvl == 0:
-                break
-            continue
-        sc = robust_scales(res, cfg)
-        cost = _cost(res, sc, ab, cfg, len(ref_l.points))
-        lam = cfg.lm_lambda_init
-        converged = False
-        for _ in range(cfg.iterations[lvl]):
-            total_iters += 1
-            H, g = _normal_equations(res, sc, ab, cfg)
-            Hd = H + lam * np.diag(np.diag(H)) + 1e-12 * np.eye(8)
-            try:
-                step = -np.linalg.solve(Hd, g)
-            except np.linalg.LinAlgError:
-                break
-            if not np.all(np.isfinite(step)):
-                break
-            T_new = T @ se3_retract(step[:3], step[3:6])
-            ab_new = ab + step[6:] if cfg.affine_brightness else ab
-            res_new = evaluate_residuals(ref_l, stack, T_new, tuple(ab_new), cfg, ex_l)
-            cost_new = _cost(res_new, sc, ab_new, cfg, len(ref_l.points)) if _count(res_new) >= 30 else np.inf
-            if cost_new <= cost:
-                T, ab, res = T_new, ab_new, res_new
-                sc = robust_scales(res, cfg)
-                cost = _cost(res, sc, ab, cfg, len(ref_l.points))
-                lam = max(lam * 0.25, 1e-9)
-                if (
-                    np.linalg.norm(step[:3]) < cfg.step_tol_translation
-                    and np.linalg.norm(step[3:6]) < cfg.step_tol_rotation
-                ):
-                    converged = True
-                    break
-            else:
-                lam *= 8.0
-                if lam > cfg.lm_lambda_max:
-                    converged = True  # no step improves the cost: a minimum at this damping
-                    break
-    elapsed = lambda: 1e3 * (time.perf_counter() - t0)  # noqa: E731
+        out = solve_level(reference.levels[lvl], frame.stacks[lvl], T, ab, cfg, cfg.iterations[lvl], exs[lvl])
+        total_iters += out.iterations
+        if out.status == "too_few_pixels" and lvl > 0:
+            continue  # too little overlap at this coarse level: the finer ones decide
+        if out.status in ("too_few_pixels", "no_descent", "not_finite"):
+            return fail(out.status, iterations=total_iters, num_points=n_points)
+        T, ab = out.T_cur_kf, out.brightness
+    res, sc = out.residuals, out.scales  # the finest level's, at the final estimate
 
-    level0 = reference.levels[0]
-    n_points = len(level0.points)
-    if res is None or sc is None or _count(res) == 0:
-        return fail("too_few_pixels", iterations=total_iters, num_points=n_points)
-    # Statistics at the final estimate, finest level.
-    valid_ratio = float(res.valid.mean()) if n_points else 0.0
-    inl, outl = _inliers(res, sc, cfg)
-    n_used = int(inl.sum() + outl.sum())
-    inlier_ratio = float(inl.sum()) / max(n_used, 1)
-    r_photo_in = res.r_photo[res.m_photo & inl]
-    r_geo_in = res.r_geo[res.m_geo & inl]
-    photo_rms = float(np.sqrt(np.mean(r_photo_in**2))) if len(r_photo_in) else float("nan")
-    geo_rms = float(np.sqrt(np.mean(r_geo_in**2))) if len(r_geo_in) else float("nan")
     T_kf_cur = invert_se3(T)
-    stats = dict(
-        inlier_ratio=inlier_ratio,
-        valid_ratio=valid_ratio,
-        photometric_rms=photo_rms,
-        geometric_rms=geo_rms,
-        iterations=total_iters,
-        num_points=n_used,
-        brightness=(float(ab[0]), float(ab[1])),
-    )
-    if not (np.all(np.isfinite(T_kf_cur)) and np.all(np.isfinite(ab))):
-        return fail("not_finite", **stats)
-    if n_used < cfg.min_valid_points or valid_ratio < cfg.min_valid_ratio:
-        return fail("too_few_pixels", **stats)
-    dt, dr = pose_error(T_kf_cur, T_init)
-    lo, hi = cfg.brightness_gain_range
-    if dt > cfg.max_translation_change or dr > cfg.max_rotation_change_deg or not (lo <= ab[0] <= hi):
-        return fail("diverged", **stats)
-    if (res.m_photo.any() and _abs_median(res.r_photo[res.m_photo]) > cfg.max_photometric_median) or (
-        res.m_geo.any() and _abs_median(res.r_geo[res.m_geo]) > cfg.max_geometric_median
-    ):
-        return fail("high_residual", **stats)
-    if inlier_ratio < cfg.min_inlier_ratio:
-        return fail("low_inliers", **stats)
-
-    H, _ = _normal_equations(res, sc, ab, cfg)
-    # Marginalise the brightness parameters: Schur complement onto the pose block.
-    Hpp, Hpa, Haa = H[:6, :6], H[:6, 6:], H[6:, 6:]
-    info_left = Hpp - Hpa @ np.linalg.solve(Haa, Hpa.T) if cfg.affine_brightness else Hpp
-    information = cfg.information_scale * information_left_to_gtsam(info_left, T_kf_cur, order="vw")
+    reason, stats, inl, outl = _quality_gate(res, sc, ab, T_kf_cur, T_init, cfg)
+    stats["iterations"] = total_iters
+    if reason is not None:
+        return fail(reason, **stats)
+    information = alignment_information(res, sc, ab, T_kf_cur, cfg)
     if not np.all(np.isfinite(information)):
         return fail("not_finite", **stats)
-
-    h, w = reference.shape
-    inlier_mask = np.zeros((h, w), bool)
-    outlier_mask = np.zeros((h, w), bool)
-    inlier_mask[level0.uv[inl, 1], level0.uv[inl, 0]] = True
-    outlier_mask[level0.uv[outl, 1], level0.uv[outl, 0]] = True
+    inlier_mask, outlier_mask = _point_masks(reference.levels[0], reference.shape, inl, outl)
     return AlignResult(
         T_kf_cur=T_kf_cur,
         information=information,
         success=True,
-        reason="ok" if converged else "max_iterations",
+        reason="ok" if out.status == "converged" else "max_iterations",
         method="direct",
-        time_ms=elapsed(),
+        time_ms=1e3 * (time.perf_counter() - t0),
         inlier_mask=inlier_mask,
         outlier_mask=outlier_mask,
         **stats,

@@ -53,21 +53,26 @@ def downsample_image(img: np.ndarray) -> np.ndarray:
     return cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA)
 
 
+_BLOCK = np.ones((2, 2), np.uint8)
+
+
 def downsample_depth(depth: np.ndarray, max_ratio: float = 1.1) -> np.ndarray:
     """2x2 mean of the valid depths; a block whose valid depths differ by more than ``max_ratio``
     straddles a depth edge and becomes invalid (averaging across it would invent floating points)."""
-    d = _even_crop(depth)
-    q = (d[0::2, 0::2], d[0::2, 1::2], d[1::2, 0::2], d[1::2, 1::2])  # elementwise on quarters: fast
-    n = sum((x > 0).astype(np.float32) for x in q)
-    total = q[0] + q[1] + q[2] + q[3]
-    big = np.maximum(np.maximum(q[0], q[1]), np.maximum(q[2], q[3]))
+    d = np.ascontiguousarray(_even_crop(np.asarray(depth, dtype=np.float32)))
+    h, w = d.shape[0] // 2, d.shape[1] // 2
+    if h == 0 or w == 0:
+        return np.zeros((h, w), np.float32)
+    # 2x2 block sums (INTER_AREA at exactly 1/2 is the block mean), max and min over the valid
+    # depths (a 2x2 max/min filter anchored at the block's first pixel, read at even pixels)
+    valid = (d > 0).astype(np.float32)
+    total = cv2.resize(d, (w, h), interpolation=cv2.INTER_AREA)
+    n = cv2.resize(valid, (w, h), interpolation=cv2.INTER_AREA)
+    big = cv2.dilate(d, _BLOCK, anchor=(0, 0), borderType=cv2.BORDER_REPLICATE)[0::2, 0::2]
     inf = np.float32(np.inf)
-    small = np.minimum(
-        np.minimum(np.where(q[0] > 0, q[0], inf), np.where(q[1] > 0, q[1], inf)),
-        np.minimum(np.where(q[2] > 0, q[2], inf), np.where(q[3] > 0, q[3], inf)),
-    )
+    small = cv2.erode(np.where(d > 0, d, inf), _BLOCK, anchor=(0, 0), borderType=cv2.BORDER_REPLICATE)[0::2, 0::2]
     ok = (n > 0) & (big <= small * np.float32(max_ratio))
-    return np.where(ok, total / np.maximum(n, 1), 0).astype(np.float32)
+    return np.where(ok, total / np.maximum(n, np.float32(0.25)), np.float32(0))
 
 
 def image_gradients(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

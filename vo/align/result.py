@@ -28,6 +28,7 @@ REASONS = (
     "high_residual",
     "low_inliers",
     "not_finite",
+    "no_descent",  # Levenberg-Marquardt's damping passed its maximum: no step lowered the cost
     "no_keyframe",
 )
 
