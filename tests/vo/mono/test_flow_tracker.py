@@ -1,0 +1,91 @@
+"""FlowTracker on rendered views: known motions, the model choice, scale from depth, movers, fallbacks."""
+
+import numpy as np
+import pytest
+
+from vo.align.result import pose_error
+from vo.config import VOConfig
+from vo.mono.tracker import FlowTracker
+
+
+def _tracker(kf, sc, depth_units=1.0, **mono):
+    cfg = VOConfig()
+    for k, v in mono.items():
+        setattr(cfg.mono, k, v)
+    t = FlowTracker(cfg)
+    d = kf.depth * depth_units
+    t.set_keyframe(kf.image, d, sc.K, float(np.median(d[d > 0])))
+    return t
+
+
+def test_trajectory_and_model_switch(sc, scene):
+    """A 2 mm step (no parallax: PnP), then 3 cm steps (essential matrix); depth in units 2x metres."""
+    steps = [((0.05, 0.0, 0.0), (0.002, 0.0, 0.001))] + [((0.3, -0.4, 0.1), (0.03, -0.01, 0.02))] * 4
+    kf = scene.render(np.eye(4))
+    tr = _tracker(kf, sc, depth_units=2.0)
+    T = np.eye(4)
+    models = []
+    for rv, t in steps:
+        T = T @ sc.pose(rv, t)
+        out = tr.track(scene.render(T).image)
+        assert out.status == "ok"
+        models.append(out.model)
+        T_units = T.copy()
+        T_units[:3, 3] *= 2.0  # the keyframe's depth units
+        dt, dr = pose_error(out.T_kf_cur, T_units)
+        assert dt < 0.03 * max(np.linalg.norm(T_units[:3, 3]), 0.05) + 0.002 and dr < 0.2, (out.model, dt, dr)
+    assert models[0] == "pnp"
+    assert models[-1] == "essential" and models.count("essential") >= 3
+    rec = out.record()
+    assert rec["model"] == "essential" and rec["scale"] == pytest.approx(np.linalg.norm(T_units[:3, 3]), rel=0.03)
+
+
+def test_pure_rotation_is_not_an_essential_matrix(sc, scene):
+    """Large flow from a 3 deg turn, no translation: the parallax criterion picks PnP."""
+    kf = scene.render(np.eye(4))
+    tr = _tracker(kf, sc)
+    T = sc.pose((0.0, 3.0, 0.5), (0.0, 0.0, 0.0))
+    out = tr.track(scene.render(T).image)
+    assert out.model == "pnp" and out.status == "ok"
+    dt, dr = pose_error(out.T_kf_cur, T)
+    assert dt < 0.003 and dr < 0.1
+
+
+def test_mover_excluded_and_masked(sc, scene):
+    """A box moving through the view: masked in the keyframe and current frame, pose unaffected."""
+    kf = scene.render(np.eye(4), sc.pose((0, 0, 0), (-0.5, -0.4, 1.5)))
+    tr = _tracker(kf, sc)
+    T = np.eye(4)
+    for k in range(1, 4):
+        T = T @ sc.pose((0.2, -0.3, 0.1), (0.025, -0.005, 0.015))
+        cur = scene.render(T, sc.pose((0, 6 * k, 0), (-0.5 + 0.05 * k, -0.4, 1.5 - 0.03 * k)))
+        out = tr.track(cur.image)
+        assert out.status == "ok"
+        dt, dr = pose_error(out.T_kf_cur, T)
+        assert dt < 0.2 * np.linalg.norm(T[:3, 3]) and dr < 0.2, (out.model, dt, dr)  # a mover fills 24 % of the view
+    assert out.mask_kf[kf.mover].mean() > 0.6
+    assert out.mask_cur[cur.mover].mean() > 0.5
+    from scipy.ndimage import binary_dilation
+
+    assert out.mask_cur[~binary_dilation(cur.mover, iterations=12)].mean() < 0.02  # beyond the dilated border
+    votes = tr.keyframe_mover_votes()
+    assert votes[kf.mover].mean() > 0.6
+
+
+def test_fallbacks_posenet_then_constant_velocity(sc, scene):
+    """No texture to match: PoseNet's pose when one is given (computed only then), else lost."""
+    kf = scene.render(np.eye(4))
+    tr = _tracker(kf, sc)
+    blank = np.full_like(kf.image, 128)
+    calls = []
+    T_pn = sc.pose((0, 0.5, 0), (0.01, 0, 0))
+    out = tr.track(blank, None, lambda: calls.append(1) or T_pn)
+    assert out.status == "posenet" and out.model == "posenet" and calls == [1]
+    assert np.allclose(out.T_kf_cur, T_pn, atol=1e-9)
+    out = tr.track(blank)
+    assert out.status == "lost" and out.model == "constant_velocity" and tr.consecutive_lost == 1
+    assert np.all(np.isfinite(out.T_kf_cur)) and out.result.reason in ("too_few_pixels", "low_inliers")
+    # PoseNet is not evaluated when geometry holds
+    tr2 = _tracker(kf, sc)
+    out = tr2.track(scene.render(sc.pose((0.2, 0.2, 0), (0.03, 0, 0.02))).image, None, lambda: calls.append(2) or T_pn)
+    assert out.status == "ok" and calls == [1]

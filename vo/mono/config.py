@@ -1,0 +1,115 @@
+"""``MonoConfig``: the flow tracker's parameters (``VOConfig.mono``), one source of defaults.
+
+Units: pixels are at the processing resolution; ``*_ratio`` lengths are relative to the
+keyframe's median (network) depth, as in ``vo.config``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+@dataclass
+class FlowConfig:
+    """Correspondences: dense DIS optical flow chained frame to frame from the keyframe."""
+
+    preset: Literal["ultrafast", "fast", "medium"] = "fast"  # cv2.DISOpticalFlow preset
+    fb_threshold_px: float = 1.0  # forward-backward disagreement above which a pixel's flow is rejected
+    grid_step_px: int = 4  # matches are sampled on this grid of keyframe pixels (well spread)
+    max_matches: int = 3000  # at most this many (a regular subsample of the grid)
+    border_px: int = 4  # keyframe pixels this close to the border are not used
+    min_matches: int = 60  # fewer valid matches: the flow branch fails (fallbacks take over)
+    # KLT (cv2.calcOpticalFlowPyrLK) from the keyframe image, started at the chained DIS position:
+    # sub-pixel matches without the chain's drift (rendered test views: median error 0.46 -> 0.07 px
+    # after 3 chained steps). A match KLT moves farther than klt_max_shift_px is dropped.
+    klt_refine: bool = True
+    klt_window_px: int = 11
+    klt_levels: int = 1
+    klt_max_shift_px: float = 2.0
+
+    def __post_init__(self):
+        if self.preset not in ("ultrafast", "fast", "medium"):
+            raise ValueError(f"FlowConfig.preset must be ultrafast, fast or medium, got {self.preset!r}")
+        if self.fb_threshold_px <= 0 or self.grid_step_px < 1 or self.max_matches < 8 or self.min_matches < 8:
+            raise ValueError("FlowConfig: need fb_threshold_px > 0, grid_step_px >= 1, max_matches and min_matches >= 8")
+
+
+@dataclass
+class MotionConfig:
+    """Motion models and the per-frame choice between them.
+
+    Criterion (stated per frame in ``FlowTrackOutcome.model``): the essential matrix when the
+    rotation-compensated median parallax of its inliers is at least ``min_parallax_px``, its inlier
+    ratio at least ``min_essential_inlier_ratio`` and the depth gives a scale (enough triangulated
+    points, see ``ScaleConfig``); otherwise PnP on the keyframe's DepthNet depth when its inlier
+    ratio is at least ``min_pnp_inlier_ratio``; otherwise PoseNet, otherwise constant velocity.
+    When more than ``max_rigid_disagreement`` of the dense flow disagrees with E's pose, PnP is
+    tried as well and the pose with less disagreement wins.
+    """
+
+    ransac_threshold_px: float = 1.0  # E (Sampson) and PnP (reprojection) RANSAC thresholds
+    ransac_confidence: float = 0.999
+    # Rotation-compensated median parallax needed for E: below a few pixels many essential matrices
+    # fit the static scene within the threshold and RANSAC can lock onto a mover's motion.
+    min_parallax_px: float = 2.0
+    min_essential_inlier_ratio: float = 0.5
+    pnp_threshold_px: float = 1.0  # 2 px let a mover pull small motions (rendered test: 5.6 cm error vs 0.1 cm)
+    min_pnp_inlier_ratio: float = 0.3
+    min_inliers: int = 30
+    pnp_iterations: int = 200
+    # "essential_first" (DF-VO: E whenever the criterion holds, PnP otherwise; network depth error
+    # bends PnP's direction, not E's), "pnp_only" or "essential_only" (ablations).
+    policy: Literal["essential_first", "pnp_only", "essential_only"] = "essential_first"
+    # Second check: the share of keyframe pixels whose flow disagrees with the rigid flow of the
+    # chosen pose (``FlowMaskConfig`` test). Above this, PnP is tried too and the pose more of the
+    # dense flow agrees with is kept (a mover can dominate E's RANSAC; movers are a minority).
+    max_rigid_disagreement: float = 0.3
+
+    def __post_init__(self):
+        if self.policy not in ("essential_first", "pnp_only", "essential_only"):
+            raise ValueError(f"MotionConfig.policy must be essential_first, pnp_only or essential_only, got {self.policy!r}")
+        if self.ransac_threshold_px <= 0 or self.pnp_threshold_px <= 0 or not 0 < self.ransac_confidence < 1:
+            raise ValueError("MotionConfig: RANSAC thresholds must be > 0 and confidence in (0, 1)")
+
+
+@dataclass
+class ScaleConfig:
+    """The essential-matrix step's length from the keyframe's DepthNet depth."""
+
+    min_triangulation_deg: float = 0.5  # points seen under a smaller angle do not vote
+    min_points: int = 20
+    max_log_spread: float = 0.5  # MAD of log ratios above this: no trustworthy scale (E branch fails)
+
+
+@dataclass
+class FlowMaskConfig:
+    """Movers: flow that disagrees with the rigid flow implied by keyframe depth and pose."""
+
+    enabled: bool = True
+    # A keyframe pixel is a mover candidate where |flow - rigid flow| > abs_px + rel * |rigid flow|
+    # (network depth is wrong by some percent, which bends the rigid flow in proportion to it).
+    abs_px: float = 2.0
+    rel: float = 0.35
+    open_px: int = 5
+    min_area_frac: float = 0.004
+    dilate_px: int = 9
+
+
+@dataclass
+class MonoConfig:
+    """Monocular flow tracker (pose mode "flow"): geometry for R and t direction, DepthNet for scale."""
+
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    scale: ScaleConfig = field(default_factory=ScaleConfig)
+    mask: FlowMaskConfig = field(default_factory=FlowMaskConfig)
+    # Optional refinement: the dense direct aligner started at the flow pose (photometric only),
+    # kept when it succeeds within refine_max_change_* of the flow pose.
+    refine: bool = False
+    refine_max_change_ratio: float = 0.05
+    refine_max_change_deg: float = 2.0
+    # Pose-graph information of a flow edge (before EdgeConfig's floors): these sigmas.
+    trans_sigma_ratio: float = 0.01
+    rot_sigma_deg: float = 0.3
+    overlay_frames: int = 6  # masks_overlay/*.png written for this many frames spread over the run (0: none)

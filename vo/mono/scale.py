@@ -1,0 +1,61 @@
+"""The essential-matrix step's scale from DepthNet depth (DF-VO's scale recovery).
+
+E gives ``T_cur_kf = [R | t]`` with |t| = 1. Triangulating the inliers with it gives depths z_tri in
+the keyframe in those unit-baseline units; the keyframe's DepthNet depth d at the same pixels is in
+the network's (scale-consistent) units, so the step's length is the robust ratio
+s = median(d / z_tri) (in log space), over points seen under at least ``min_triangulation_deg`` (a
+small angle makes z_tri unstable). The spread (median absolute deviation of log(d / z_tri)) says
+whether the depth and the geometry agree at all; above ``max_log_spread`` there is no scale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vo.mono.config import ScaleConfig
+from vo.mono.motion import normalise
+
+
+@dataclass
+class ScaleEstimate:
+    scale: float  # |t| in keyframe depth units (nan when not valid)
+    spread: float  # MAD of log(d / z_tri)
+    n_points: int
+    valid: bool
+
+
+def triangulate(pts_kf: np.ndarray, pts_cur: np.ndarray, T_cur_kf: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(depth in the keyframe, triangulation angle in degrees) per match (linear DLT, cv2)."""
+    a, b = normalise(pts_kf, K), normalise(pts_cur, K)
+    P0 = np.hstack([np.eye(3), np.zeros((3, 1))])
+    P1 = np.asarray(T_cur_kf, np.float64)[:3]
+    Xh = cv2.triangulatePoints(P0, P1, a.T.astype(np.float64), b.T.astype(np.float64))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        X = (Xh[:3] / Xh[3]).T
+    c1 = -P1[:, :3].T @ P1[:, 3]  # current camera centre in the keyframe
+    r0, r1 = X, X - c1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cos = np.sum(r0 * r1, 1) / (np.linalg.norm(r0, axis=1) * np.linalg.norm(r1, axis=1))
+    ang = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    z_cur = X @ P1[:, :3].T[:, 2] + P1[2, 3]
+    z = np.where((X[:, 2] > 0) & (z_cur > 0) & np.isfinite(ang), X[:, 2], np.nan)
+    return z, np.where(np.isfinite(z), ang, 0.0)
+
+
+def scale_from_depth(
+    pts_kf: np.ndarray, pts_cur: np.ndarray, depth_kf: np.ndarray, T_cur_kf_unit: np.ndarray, K: np.ndarray, cfg: ScaleConfig
+) -> ScaleEstimate:
+    """The step length that makes triangulated depth match the keyframe's DepthNet depth."""
+    z, ang = triangulate(pts_kf, pts_cur, T_cur_kf_unit, K)
+    ok = np.isfinite(z) & (z > 0) & (ang >= cfg.min_triangulation_deg) & np.isfinite(depth_kf) & (depth_kf > 0)
+    n = int(ok.sum())
+    if n < cfg.min_points:
+        return ScaleEstimate(float("nan"), float("nan"), n, False)
+    lr = np.log(depth_kf[ok]) - np.log(z[ok])
+    med = float(np.median(lr))
+    spread = float(np.median(np.abs(lr - med)))
+    s = float(np.exp(med))
+    return ScaleEstimate(s, spread, n, bool(np.isfinite(s) and spread <= cfg.max_log_spread))

@@ -1,0 +1,282 @@
+"""``FlowTracker``: monocular tracking with geometry for rotation and direction, DepthNet for scale.
+
+DF-VO's recipe (Zhan et al., ICRA 2020) inside scvo's keyframe loop. Per frame, against the
+current keyframe (which has DepthNet depth):
+
+1. correspondences: DIS flow chained frame to frame from the keyframe, forward-backward checked,
+   sampled on a grid of keyframe pixels with depth, the keyframe's known movers left out
+   (``vo.mono.correspondences``);
+2. motion, chosen by the criterion of ``MotionConfig`` (recorded per frame as ``model``):
+   ``essential`` (5-point RANSAC + recoverPose, the step's length from the DepthNet depth of the
+   triangulated inliers, ``vo.mono.scale``) when the rotation-compensated parallax and the inlier
+   ratio suffice and the depth gives a scale; else ``pnp`` (PnP-RANSAC on the keyframe's depth);
+   else ``posenet`` (PoseNet's frame-to-frame pose, computed only then), else
+   ``constant_velocity`` (the frame counts as lost);
+3. movers: keyframe pixels whose flow disagrees with the rigid flow of that pose
+   (``vo.mono.movers``); when they grew, the motion is estimated once more without them; they vote
+   for the keyframe's mover mask (what its fusion leaves out) and are carried into the current
+   frame (``mask_cur``);
+4. optionally (``MonoConfig.refine``) the dense direct aligner refines the pose, photometric only.
+
+The interface is ``vo.tracker.Tracker``'s (``set_keyframe``, ``track``, ``keyframe_mover_votes``,
+``consecutive_lost``, ``median_depth``), so the VO loop can use either.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vo.align import make_aligner
+from vo.align.result import AlignResult, failed_result, invert_se3, pose_error
+from vo.config import VOConfig
+from vo.edges import sigma_information
+from vo.mono.config import MonoConfig
+from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_matches
+from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, to_T
+from vo.mono.movers import carry_mask, clean_mask, flow_disagreement
+from vo.mono.scale import scale_from_depth
+from vo.tracker import TrackOutcome, _maybe, orthonormalized
+
+MODELS = ("essential", "pnp", "posenet", "constant_velocity", "refined")
+
+
+@dataclass
+class FlowTrackOutcome(TrackOutcome):
+    model: str = ""  # "essential" | "pnp" | "posenet" | "constant_velocity"
+    scale: float = float("nan")  # |t_kf_cur| in keyframe depth units (essential: the depth/triangulation ratio)
+    scale_spread: float = float("nan")  # MAD of log(depth / triangulated depth) (essential only)
+    parallax_px: float = float("nan")
+    inlier_ratio: float = float("nan")
+    matches: int = 0
+    refined: bool = False
+    mask_kf: np.ndarray | None = field(default=None, repr=False)  # flow movers in keyframe pixels
+    flow: np.ndarray | None = field(default=None, repr=False)  # keyframe -> current frame
+
+    def record(self) -> dict:
+        """Scalars for metrics.json / rerun."""
+        f = lambda x: None if not math.isfinite(x) else round(float(x), 5)  # noqa: E731
+        return {
+            "model": self.model,
+            "status": self.status,
+            "scale": f(self.scale),
+            "scale_spread": f(self.scale_spread),
+            "parallax_px": f(self.parallax_px),
+            "inlier_ratio": f(self.inlier_ratio),
+            "matches": int(self.matches),
+            "refined": bool(self.refined),
+            "mask_fraction": None if self.mask_cur is None else round(float(self.mask_cur.mean()), 5),
+        }
+
+
+@dataclass
+class _Choice:
+    model: str
+    T_cur_kf: np.ndarray
+    est: MotionEstimate
+    scale: float = float("nan")
+    spread: float = float("nan")
+    parallax: float = float("nan")
+
+
+class FlowTracker:
+    """Frame-to-keyframe tracking from flow (see the module docstring)."""
+
+    def __init__(self, cfg: VOConfig, mono: MonoConfig | None = None):
+        self.cfg = cfg
+        self.mono = mono or cfg.mono
+        self.chain = FlowChain(self.mono.flow)
+        self.aligner = make_aligner(cfg.align)
+        self.kf_image: np.ndarray | None = None
+        self.kf_depth: np.ndarray | None = None
+        self.kf_exclude: np.ndarray | None = None
+        self.K: np.ndarray | None = None
+        self.median_depth = 1.0
+        self.T_kf_prev = np.eye(4)
+        self.T_prev_cur_velocity = np.eye(4)
+        self.prev_mask: np.ndarray | None = None
+        self.consecutive_lost = 0
+        self.posenet_fallbacks = 0  # frames whose pose came from PoseNet (no geometric model held)
+        self.kf_votes: np.ndarray | None = None
+        self.kf_checks = 0
+        self.model_counts = {m: 0 for m in MODELS}
+
+    # --- keyframes ------------------------------------------------------------------------------
+
+    def set_keyframe(self, image, depth, K, median_depth, exclude_mask=None, T_newkf_prev=None, aligner=None, prev_mask=None) -> None:
+        """Track against a new keyframe (``image`` with its DepthNet ``depth``) from now on (the
+        flow chain restarts at it). ``prev_mask`` is accepted for ``Tracker``'s interface; movers
+        are judged in keyframe pixels here. A new keyframe ends a tracking loss."""
+        if aligner is None and self.mono.refine:
+            aligner = make_aligner(self.cfg.align)
+            aligner.set_keyframe(image, depth, K, exclude_mask)
+        if aligner is not None:
+            self.aligner = aligner
+        self.kf_image = image
+        self.kf_depth = np.asarray(depth, np.float32)
+        self.kf_exclude = None if exclude_mask is None else np.asarray(exclude_mask, bool)
+        self.K = np.asarray(K, np.float64)
+        self.median_depth = float(median_depth)
+        self.T_kf_prev = np.eye(4) if T_newkf_prev is None else np.asarray(T_newkf_prev, np.float64)
+        self.kf_votes = None
+        self.kf_checks = 0
+        self.consecutive_lost = 0
+        self.chain.reset(image)
+
+    def keyframe_mover_votes(self) -> np.ndarray | None:
+        """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the frames."""
+        if self.kf_votes is None or self.kf_checks == 0:
+            return None
+        need = max(1.0, self.cfg.tracker.keyframe_mask_vote_fraction * self.kf_checks)
+        return self.kf_votes >= need
+
+    def _exclude(self) -> np.ndarray | None:
+        votes = self.keyframe_mover_votes()
+        if self.kf_exclude is None:
+            return votes
+        return self.kf_exclude if votes is None else (self.kf_exclude | votes)
+
+    # --- motion ---------------------------------------------------------------------------------
+
+    def _plausible(self, T_kf_cur: np.ndarray) -> bool:
+        c = self.cfg.tracker
+        dt, dr = pose_error(invert_se3(self.T_kf_prev) @ T_kf_cur, np.eye(4))
+        return bool(np.all(np.isfinite(T_kf_cur))) and dt <= c.max_frame_translation_ratio * self.median_depth and dr <= c.max_frame_rotation_deg
+
+    def _pnp(self, m: Matches) -> _Choice | None:
+        p = pnp_motion(m.pts_kf, m.depth_kf, m.pts_cur, self.K, self.mono.motion)
+        if p is not None and p.inlier_ratio >= self.mono.motion.min_pnp_inlier_ratio and self._plausible(invert_se3(p.T_cur_kf)):
+            return _Choice("pnp", p.T_cur_kf, p, float(np.linalg.norm(p.T_cur_kf[:3, 3])))
+        return None
+
+    def _disagreement(self, flow, valid, T_cur_kf) -> tuple[float, np.ndarray]:
+        """(share of flow-valid keyframe pixels with depth that disagree with the rigid flow, the raw mask)."""
+        raw = flow_disagreement(flow, valid, self.kf_depth, T_cur_kf, self.K, self.mono.mask)
+        n = int((valid & (self.kf_depth > 0)).sum())
+        return float(raw.sum()) / max(n, 1), raw
+
+    def estimate(self, m: Matches) -> tuple[_Choice | None, str]:
+        """The motion model chosen for these matches, or (None, why none held)."""
+        mc, sc = self.mono.motion, self.mono.scale
+        if len(m) < self.mono.flow.min_matches:
+            return None, "too_few_pixels"
+        if mc.policy != "pnp_only":
+            e = essential_motion(m.pts_kf, m.pts_cur, self.K, mc)
+            if e is not None and e.parallax_px >= mc.min_parallax_px and e.inlier_ratio >= mc.min_essential_inlier_ratio:
+                inl = e.inliers
+                s = scale_from_depth(m.pts_kf[inl], m.pts_cur[inl], m.depth_kf[inl], e.T_cur_kf, self.K, sc)
+                if s.valid:
+                    T = to_T(e.T_cur_kf[:3, :3], s.scale * e.T_cur_kf[:3, 3])
+                    if self._plausible(invert_se3(T)):
+                        return _Choice("essential", T, e, s.scale, s.spread, e.parallax_px), "ok"
+        if mc.policy != "essential_only":
+            p = self._pnp(m)
+            if p is not None:
+                return p, "ok"
+        return None, "low_inliers"
+
+    def _checked(self, m: Matches, flow, valid) -> tuple[_Choice | None, str, np.ndarray | None]:
+        """``estimate`` plus the rigid-flow check (``MotionConfig.max_rigid_disagreement``);
+        returns the choice, why none held, and its raw disagreement mask."""
+        choice, why = self.estimate(m)
+        if choice is None:
+            return None, why, None
+        frac, raw = self._disagreement(flow, valid, choice.T_cur_kf)
+        if choice.model == "essential" and frac > self.mono.motion.max_rigid_disagreement and self.mono.motion.policy != "essential_only":
+            p = self._pnp(m)
+            if p is not None:
+                frac_p, raw_p = self._disagreement(flow, valid, p.T_cur_kf)
+                if frac_p < frac:
+                    return p, "ok", raw_p
+        return choice, "ok", raw
+
+    def _result(self, T_kf_cur: np.ndarray, est: MotionEstimate, valid_ratio: float, n: int) -> AlignResult:
+        info = sigma_information(self.mono.trans_sigma_ratio * self.median_depth, np.radians(self.mono.rot_sigma_deg))
+        return AlignResult(T_kf_cur, info, True, "ok", inlier_ratio=est.inlier_ratio, valid_ratio=valid_ratio, num_points=n, method="flow")
+
+    def _matches(self, flow, valid, gray, exclude) -> Matches:
+        m = sample_matches(flow, valid, self.kf_depth, self.mono.flow, exclude)
+        if self.mono.flow.klt_refine:
+            m = refine_klt(self.chain.kf_gray, gray, m, self.mono.flow)
+        return m
+
+    # --- per frame ------------------------------------------------------------------------------
+
+    def track(self, image, depth=None, T_prev_cur_posenet=None, timer=None) -> FlowTrackOutcome:
+        """Pose of ``image`` relative to the keyframe. ``T_prev_cur_posenet``: PoseNet's
+        ``T_prev_cur`` (4x4) or a callable giving it; called only when no geometric model holds.
+        ``depth`` is unused (monocular frames have none between keyframes)."""
+        if self.kf_depth is None:
+            raise RuntimeError("FlowTracker.track before set_keyframe")
+        with _maybe(timer, "flow"):
+            flow, valid, gray = self.chain.peek(image)
+        kf_ok = self.kf_depth > 0
+        valid_ratio = float((valid & kf_ok).sum()) / max(int(kf_ok.sum()), 1)
+        exclude = self._exclude()
+        with _maybe(timer, "motion"):
+            m = self._matches(flow, valid, gray, exclude)
+            choice, why, raw = self._checked(m, flow, valid)
+        mask_kf = mask_cur = None
+        if choice is not None and self.cfg.use_masks and self.mono.mask.enabled:
+            with _maybe(timer, "mask"):
+                mask_kf = clean_mask(raw, self.mono.mask)
+                used = exclude if exclude is not None else np.zeros_like(mask_kf)
+                if float((mask_kf & ~used).mean()) > self.cfg.tracker.realign_mask_growth:
+                    m2 = self._matches(flow, valid, gray, used | mask_kf)
+                    c2, _, raw2 = self._checked(m2, flow, valid)
+                    if c2 is not None:
+                        choice, m = c2, m2
+                        mask_kf = mask_kf | clean_mask(raw2, self.mono.mask)
+                if self.kf_votes is None:
+                    self.kf_votes = np.zeros(mask_kf.shape, np.uint16)
+                self.kf_votes += mask_kf
+                self.kf_checks += 1
+                mask_cur = carry_mask(mask_kf, flow)
+
+        if choice is not None:
+            T_kf_cur = invert_se3(choice.T_cur_kf)
+            out = FlowTrackOutcome(
+                T_kf_cur, "ok", choice.model, self._result(T_kf_cur, choice.est, valid_ratio, len(m)), 1,
+                mask_cur=mask_cur, model=choice.model, scale=choice.scale, scale_spread=choice.spread,
+                parallax_px=choice.parallax, inlier_ratio=choice.est.inlier_ratio, matches=len(m), mask_kf=mask_kf, flow=flow,
+            )
+            if self.mono.refine:
+                self._refine(out, image, timer)
+            self.consecutive_lost = 0
+        else:
+            pn = T_prev_cur_posenet() if callable(T_prev_cur_posenet) else T_prev_cur_posenet
+            if pn is not None:
+                T_kf_cur = self.T_kf_prev @ np.asarray(pn, np.float64)
+                out = FlowTrackOutcome(T_kf_cur, "posenet", "posenet", None, 0, model="posenet", matches=len(m), flow=flow)
+                self.posenet_fallbacks += 1
+                self.consecutive_lost = 0
+            else:
+                T_kf_cur = self.T_kf_prev @ self.T_prev_cur_velocity
+                res = failed_result(T_kf_cur, why, "flow", valid_ratio=valid_ratio, num_points=len(m))
+                out = FlowTrackOutcome(T_kf_cur, "lost", "constant_velocity", res, 0, model="constant_velocity", matches=len(m), flow=flow)
+                self.consecutive_lost += 1
+        self.model_counts[out.model] += 1
+        self.chain.commit(flow, valid, gray)
+        self._advance(out)
+        return out
+
+    def _refine(self, out: FlowTrackOutcome, image, timer) -> None:
+        """The direct aligner from the flow pose; kept when it succeeds close to it."""
+        with _maybe(timer, "align"):
+            r = self.aligner.align(image, None, out.T_kf_cur, exclude_mask=self.prev_mask)
+        if not r.success:
+            return
+        dt, dr = pose_error(r.T_kf_cur, out.T_kf_cur)
+        if dt <= self.mono.refine_max_change_ratio * self.median_depth and dr <= self.mono.refine_max_change_deg:
+            out.T_kf_cur, out.result, out.refined = r.T_kf_cur, r, True
+            self.model_counts["refined"] += 1
+
+    def _advance(self, out: FlowTrackOutcome) -> None:
+        out.T_kf_cur = orthonormalized(out.T_kf_cur)
+        T_prev_cur = invert_se3(self.T_kf_prev) @ out.T_kf_cur
+        if out.status != "lost":
+            self.T_prev_cur_velocity = T_prev_cur
+        self.T_kf_prev = out.T_kf_cur
+        self.prev_mask = out.mask_cur
