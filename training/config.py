@@ -36,6 +36,10 @@ class OptimConfig:
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int = 0  # torch intra-op threads; 0 = torch's default
     amp: bool = True  # mixed precision (float16 autocast + GradScaler) on CUDA; ignored on CPU
+    # CPU only: "bfloat16" autocasts the networks (the losses stay float32). Fast only where the CPU
+    # has native bf16 (AMX / AVX512-BF16); on an AVX2-only CPU it measured ~10x slower (benches/bench_train.py)
+    cpu_precision: Literal["float32", "bfloat16"] = "float32"
+    channels_last: bool = True  # CPU only: conv weights and inputs in channels-last layout (oneDNN's; ~2x faster step)
     grad_clip: float = 0.0  # max total gradient norm; 0 = no clipping
     # "sample": the objective is evaluated per snippet (its own pair-sampling generator) and averaged,
     # so a batch of 2B equals two DDP ranks of B exactly. "batch": one call pooling every pixel of the
@@ -56,6 +60,7 @@ class OptimConfig:
             (self.iterations >= 1, "optim.iterations must be >= 1"),
             (self.batch_size >= 1, "optim.batch_size must be >= 1"),
             (self.threads >= 0, "optim.threads must be >= 0"),
+            (self.cpu_precision in ("float32", "bfloat16"), "optim.cpu_precision must be 'float32' or 'bfloat16'"),
             (self.grad_clip >= 0, "optim.grad_clip must be >= 0 (0 = off)"),
             (self.log_every >= 1, "optim.log_every must be >= 1"),
             (self.val_every >= 0, "optim.val_every must be >= 0"),
@@ -123,6 +128,7 @@ RESUMABLE_CHANGES = (
     "optim.iterations",
     "optim.device",
     "optim.threads",
+    "optim.channels_last",
     "optim.log_every",
     "optim.val_every",
     "optim.val_batches",

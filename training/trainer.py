@@ -168,6 +168,8 @@ class Trainer:
             fused=True,  # one kernel over all parameters: measured 4x faster than the default on CPU
         )
         self.amp = cfg.optim.amp and self.device.type == "cuda"
+        # CPU bf16 autocast of the networks (optim.cpu_precision); the losses always run in float32
+        self.cpu_bf16 = self.device.type == "cpu" and cfg.optim.cpu_precision == "bfloat16"
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
 
         self.iteration = 0
@@ -241,6 +243,12 @@ class Trainer:
             pose_net.load_state_dict(src.pose_state_dict)
         self.depth_net = depth_net.to(self.device).train()
         self.pose_net = pose_net.to(self.device).train()
+        # channels-last (oneDNN's native layout): measured ~2x faster forward + backward on CPU
+        # (benches/bench_train.py); set before the optimiser and DDP see the parameters
+        self.channels_last = cfg.optim.channels_last and self.device.type == "cpu"
+        if self.channels_last:
+            self.depth_net.to(memory_format=torch.channels_last)
+            self.pose_net.to(memory_format=torch.channels_last)
         nets = _Nets(self.depth_net, self.pose_net, cfg.loss.num_scales)
         self.nets = nets
         self.model = nets
@@ -285,7 +293,13 @@ class Trainer:
         images = torch.cat([tgt, *refs], 0)
         pose_a = torch.cat([tgt] * r + refs, 0)  # tgt -> ref_i gives T_ref_tgt; ref_i -> tgt gives T_tgt_ref
         pose_b = torch.cat(refs + [tgt] * r, 0)
-        with torch.autocast("cuda", dtype=torch.float16, enabled=self.amp):
+        if self.channels_last:
+            images, pose_a, pose_b = (x.contiguous(memory_format=torch.channels_last) for x in (images, pose_a, pose_b))
+        if self.cpu_bf16:
+            autocast = torch.autocast("cpu", dtype=torch.bfloat16)
+        else:
+            autocast = torch.autocast("cuda", dtype=torch.float16, enabled=self.amp)
+        with autocast:
             depths, vecs = model(images, pose_a, pose_b)
         if isinstance(depths, torch.Tensor):  # eval mode: full resolution only
             depths = [depths]
