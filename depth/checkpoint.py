@@ -133,10 +133,34 @@ def save_checkpoint(
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except (OSError, RuntimeError) as exc:
+        # a full disk shows as OSError(ENOSPC) or as torch's zip writer failing (RuntimeError)
+        raise CheckpointWriteError(path, exc) from None
     finally:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+class CheckpointWriteError(OSError):
+    """Writing a checkpoint failed (disk full, permissions); the file under the final name, if any,
+    is the previous one, untouched. One line, for ``scvo: error: ...``."""
+
+    def __init__(self, path: Path, exc: BaseException):
+        import shutil
+
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else type(exc).__name__
+        try:
+            free = shutil.disk_usage(path.parent).free
+            where = f"; {free / 1e6:.1f} MB free there" + (" (disk full?)" if free < 64e6 else "")
+        except OSError:
+            where = ""
+        kept = f"the previous {path.name} is unchanged" if path.exists() else f"no {path.name} was written"
+        super().__init__(getattr(exc, "errno", None) or 0, f"{path}: could not write the checkpoint ({reason}{where}); {kept}")
+        self.path = path
+
+    def __str__(self) -> str:
+        return self.strerror
 
 
 @dataclass
@@ -331,6 +355,9 @@ def _write_atomically(payload: dict, path: Path) -> Path:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except (OSError, RuntimeError) as exc:
+        # a full disk shows as OSError(ENOSPC) or as torch's zip writer failing (RuntimeError)
+        raise CheckpointWriteError(path, exc) from None
     finally:
         if tmp.exists():
             tmp.unlink()

@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from scvo_base.jsonio import jsonable
+from scvo_base.limits import check_image_size
 from sequences.camera import Sensor
 from sequences.errors import SequenceError
 from sequences.frame import Frame
@@ -89,7 +90,10 @@ class SequenceOptions:
                 raise SequenceError(f"option size: expected (W, H), got {self.size!r}") from None
             if w <= 0 or h <= 0:
                 raise SequenceError(f"option size: expected positive (W, H), got {self.size!r}")
-            self.size = (w, h)
+            try:
+                self.size = check_image_size(w, h, "option size")
+            except ValueError as exc:
+                raise SequenceError(str(exc)) from None
         for name in ("depth_scale", "max_diff", "fov_deg", "fps", "gt_max_gap"):
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0):

@@ -38,8 +38,15 @@ def snapshot(out_dir: Path, iteration: int, keep: int) -> Path | None:
     src = out_dir / LAST
     dst = out_dir / f"iter_{iteration:07d}.ckpt"
     tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-    shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
+    try:
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    except OSError as exc:  # disk full: no half snapshot left behind; last.ckpt itself is complete
+        raise OSError(exc.errno, f"{dst}: could not write the snapshot of {src.name} ({exc.strerror}); "
+                                 f"{src} is complete") from None
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     snaps = sorted(out_dir.glob("iter_*.ckpt"))
     for old in snaps[:-keep]:
         old.unlink()

@@ -23,6 +23,7 @@ SUBCOMMANDS = [
     "synth",
     "eval",
     "train",
+    "adapt",
     "eval_depth",
     "pseudo_depth",
     "depth",
@@ -50,7 +51,8 @@ def _load(name: str):
 def build_parser() -> argparse.ArgumentParser:
     from scvo import __version__
 
-    parser = _Parser(prog="scvo", description="SC-DepthV3 visual odometry: train, run, evaluate.")
+    parser = _Parser(prog="scvo", description="SC-DepthV3 visual odometry: train, run, evaluate.",
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"scvo {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in SUBCOMMANDS:
@@ -60,10 +62,18 @@ def build_parser() -> argparse.ArgumentParser:
             if exc.name == f"scvo.cli.{name}":
                 continue  # subcommand not built yet
             raise
-        p = sub.add_parser(module.NAME, help=module.HELP, description=module.__doc__)
+        # module docstrings are laid out by hand (examples one a line): keep their line breaks
+        p = sub.add_parser(module.NAME, help=module.HELP, description=module.__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    """Warnings as ``scvo: warning: ...`` on one line (Python's default adds the file, line number
+    and the source line that raised it, which say nothing to a user)."""
+    return f"scvo: warning: {' '.join(str(message).split())}\n"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,6 +83,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     debug = os.environ.get("SCVO_DEBUG", "") not in ("", "0")
+    import warnings
+
+    saved_format = warnings.formatwarning
+    if not debug:
+        warnings.formatwarning = _one_line_warning
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
@@ -85,3 +100,5 @@ def main(argv: list[str] | None = None) -> int:
         msg = " ".join(msg.split())  # one line
         print(f"scvo: error: {msg}", file=sys.stderr)
         return EXIT_USAGE
+    finally:
+        warnings.formatwarning = saved_format

@@ -35,7 +35,7 @@ def parse_size(text: str, option: str = "--size") -> tuple[int, int]:
     w, h = int(m.group(1)), int(m.group(2))
     if w <= 0 or h <= 0:
         raise OptionError(f"{option}: width and height must be positive, got {text!r}")
-    return w, h
+    return check_image_size(w, h, option)
 
 
 def parse_intrinsics(text: str, option: str = "--intrinsics"):
@@ -59,6 +59,80 @@ def parse_intrinsics(text: str, option: str = "--intrinsics"):
     if path.is_file():
         return read_K_file(path)
     raise OptionError(f"{option}: expected 'fx,fy,cx,cy' or a file with a 3x3 matrix, got {text!r} (no such file)")
+
+
+def check_image_size(w: int, h: int, option: str = "--size", minimum: int = 1) -> tuple[int, int]:
+    """(W, H) within scvo_base.limits' bounds, else an OptionError naming the option."""
+    from scvo_base.limits import check_image_size as check
+
+    try:
+        return check(w, h, option, minimum)
+    except ValueError as exc:
+        raise OptionError(str(exc)) from None
+
+
+def require_sequence_path(text: str) -> None:
+    """A missing sequence folder/file as a one-line error, before anything heavy is imported."""
+    if not Path(text).exists():
+        raise OptionError(f"{text}: no such file or folder")
+
+
+def require_checkpoint_path(text: str) -> None:
+    """A missing checkpoint as a one-line error, before torch is imported (torch takes seconds)."""
+    p = Path(text)
+    if not p.exists():
+        raise OptionError(f"{text}: checkpoint file not found")
+    if p.is_dir():
+        raise OptionError(f"{text}: is a folder, expected a checkpoint file")
+
+
+def check_device(text: str | None, option: str = "--device") -> str | None:
+    """cpu | cuda | cuda:N | mps | auto, checked by spelling before torch is imported (whether the
+    device exists is torch's to say, later)."""
+    if text is None:
+        return None
+    if not re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", str(text).strip()):
+        raise OptionError(f"{option}: expected cpu, cuda, cuda:N or auto, got {text!r}")
+    return str(text).strip()
+
+
+def check_output_file(text: str, option: str) -> Path:
+    """A file a command will write: its folder must be creatable and writable (checked now, so that
+    a bad place fails before the work, not after it)."""
+    import os
+
+    path = Path(text)
+    if path.is_dir():
+        raise OptionError(f"{option} {text}: is a folder, expected a file name")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK) or _is_pseudo_fs(parent):
+        raise OptionError(f"{option} {text}: cannot write there ({parent} is not a writable folder)")
+    return path
+
+
+def _is_pseudo_fs(path: Path) -> bool:
+    # /proc and /sys pass os.access for root but refuse new files
+    resolved = path.resolve()
+    return any(resolved == Path(r) or Path(r) in resolved.parents for r in ("/proc", "/sys"))
+
+
+def parse_set_items(items: list[str] | None) -> dict:
+    """``--set KEY=VALUE`` items (repeatable) -> {dotted key: value parsed as YAML}; the one parser
+    every command's --set uses. A malformed item is an OptionError naming it."""
+    import yaml
+
+    out = {}
+    for item in items or []:
+        key, sep, text = str(item).partition("=")
+        if not sep or not key.strip():
+            raise OptionError(f"--set: expected KEY=VALUE such as keyframes.max_rotation_deg=5, got {item!r}")
+        try:
+            out[key.strip()] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise OptionError(f"--set {key.strip()}: cannot parse the value {text!r} (YAML syntax expected)") from None
+    return out
 
 
 def _argparse_type(fn, option):

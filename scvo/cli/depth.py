@@ -6,7 +6,9 @@ source sequence, checkpoint). Depth is in the network's units: scale-consistent 
 not metric. Interrupted runs resume: frames already written are skipped; a folder written by
 another checkpoint (or png scale, or size) is refused unless --overwrite.
 
-Example: scvo depth runs/tum/ckpt.pt data/rgbd_dataset_freiburg1_xyz out/fr1_depth --batch-size 4
+Examples:
+  scvo depth runs/tum/last.ckpt data/rgbd_dataset_freiburg1_xyz out/fr1_depth --batch-size 4
+  scvo depth runs/tum/last.ckpt clip.mp4 out/clip_depth --frames ::5 --out-size model
 """
 
 from __future__ import annotations
@@ -65,11 +67,24 @@ def _frame_slice(text: str | None) -> dict:
 def run(args: argparse.Namespace) -> int:
     import os
     import sys
+    from pathlib import Path
 
     # torch's OpenMP threads spin while they wait by default; on cores shared with other work that
     # made inference 3-8x slower (benches/bench_depth.py --omp-wait-policy). It must be set before
     # torch loads; a value the user set wins.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+    from scvo.cli._common import check_device, require_checkpoint_path, require_sequence_path
+
+    # what can be checked without torch, first (an error answers at once)
+    require_checkpoint_path(args.checkpoint)
+    require_sequence_path(args.sequence)
+    check_device(args.device)
+    frame_slice = _frame_slice(args.frames)
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ValueError(f"{args.out}: exists and is not a folder")
 
     from depth.folder_writer import file_sha256, write_depth_folder
     from depth.predictor import DepthPredictor
@@ -81,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out_size:
         out_size = "model" if args.out_size == "model" else parse_size(args.out_size, "--out-size")
     # every RGB frame gets a depth map, with or without a sensor depth to associate with
-    options = {"load_depth": False, **sequence_options(args), **_frame_slice(args.frames)}
+    options = {"load_depth": False, **sequence_options(args), **frame_slice}
     seq = open_sequence(args.sequence, **options)
     predictor = DepthPredictor(args.checkpoint, device=args.device, threads=args.threads, precision=args.precision)
     frame_ids = [seq.frame_id(i) for i in range(len(seq))]

@@ -7,8 +7,9 @@ has moving-object masks (scvo synth writes them) the same metrics are given for 
 static pixels ("dynamic" / "static" objects in JSON), after the same image-wide scaling.
 Cap: 80 m for KITTI, 200 m for DDAD, else 10 m (indoor); --max-depth overrides.
 
-Example: scvo eval-depth runs/7scenes/best.ckpt ../shared/data/7scenes_redkitchen_0-499 --frames 400:500 \\
-             --figure depth.png
+Examples:
+  scvo eval-depth runs/7scenes/best.ckpt ../shared/data/7scenes_redkitchen_0-499 --frames 400:500 --figure depth.png
+  scvo eval-depth runs/synth/last.ckpt data/synth_b --json --output metrics.json
 """
 
 from __future__ import annotations
@@ -40,6 +41,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
+
+    from scvo.cli._common import check_device, check_output_file, require_checkpoint_path, require_sequence_path
+
+    # what can be checked without torch, first (an error answers at once)
+    require_checkpoint_path(args.checkpoint)
+    require_sequence_path(args.sequence)
+    check_device(args.device)
+    for option, value in (("--output", args.output), ("--figure", args.figure)):
+        if value:
+            check_output_file(value, option)
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size must be >= 1, got {args.batch_size}")
 
     from depth.checkpoint import load_checkpoint
     from sequences import open_sequence

@@ -2,7 +2,10 @@
 hand-held camera and people-sized objects walking through the view. Per frame: RGB, metric depth,
 the camera pose, a mask of the moving objects and a simulated pseudo-depth; plus the static scene's
 mesh and the movers' swept surface for evaluating maps. Deterministic for a given seed.
-Example: scvo synth out/synth --frames 300 --size 320x240 --movers 2 --seed 0
+
+Examples:
+  scvo synth out/synth --frames 300 --size 320x240 --movers 2 --seed 0
+  scvo synth out/synth_b --config out/synth/synth_config.yaml --seed 1
 """
 
 from __future__ import annotations
@@ -23,6 +26,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--movers", metavar="K", help="number of independently moving people-sized objects (default 2)")
     parser.add_argument("--seed", metavar="S", help="random seed (default 0); the same seed gives identical files")
     parser.add_argument("--fps", metavar="F", help="frame rate, sets the timestamps (default 30)")
+    parser.add_argument("--exact-depth", action="store_true",
+                        help="write the exact ray-cast depth (default: a structured-light sensor's noise, "
+                             "quantisation and holes; SynthConfig.depth_model)")
+    parser.add_argument("--exact-teacher", action="store_true",
+                        help="pseudo-depth with exact object boundaries from the surface ids (default: a "
+                             "monocular network's errors; SynthConfig.pseudo_model)")
     parser.add_argument("--config", metavar="FILE.yaml",
                         help="a SynthConfig YAML (e.g. a previous synth_config.yaml); the options above override it")
     parser.add_argument("--overwrite", action="store_true",
@@ -73,6 +82,10 @@ def overrides(args: argparse.Namespace) -> dict:
         out["seed"] = _int(args.seed, "--seed", 0)
     if args.fps is not None:
         out["fps"] = _float(args.fps, "--fps")
+    if getattr(args, "exact_depth", False):
+        out["depth_model"] = "exact"
+    if getattr(args, "exact_teacher", False):
+        out["pseudo_model"] = "exact"
     return out
 
 

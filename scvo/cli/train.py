@@ -16,14 +16,20 @@ Several GPUs or machines: torchrun --nproc_per_node N -m scvo train ... (Distrib
 Exit codes: 0 done, 2 a usage or data error, 3 the loss or gradients became NaN/Inf (last.ckpt
 keeps the last good weights).
 
-Example: scvo train --data data/synth_a data/synth_b --out runs/v3 --size 160x128 --iterations 3000 \\
-             --pseudo-depth synthetic --val-split range
+Size presets (--preset NAME, or --set data.preset=NAME): kitti 832x256, ddad 640x384,
+nyu / tum / bonn 320x256, cpu-small 160x128, cpu-tiny 96x64.
+
+Examples:
+  scvo train --data data/synth_a data/synth_b --out runs/v3 --size 160x128 --iterations 3000 --pseudo-depth synthetic --val-split range
+  scvo train --data ../shared/data/kitti07_0-159 --out runs/kitti --mode v1 --preset kitti
+  scvo train --out runs/v3 --resume --iterations 6000
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 NAME = "train"
 HELP = "train the depth and pose networks (SC-DepthV3 / V1) on sequences; resumable, DDP-ready"
@@ -65,6 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("v3", "v1"), help="SC-DepthV3 (default) or the SC-Depth V1 baseline")
     parser.add_argument("--iterations", type=int, metavar="N", help="optimiser steps (default 100000)")
     parser.add_argument("--size", metavar="WxH", help="training resolution, multiples of 32 (default 320x256)")
+    parser.add_argument("--preset", metavar="NAME",
+                        help="a size preset instead of --size: kitti, ddad, nyu, tum, bonn, cpu-small, cpu-tiny")
     parser.add_argument("--batch-size", type=int, metavar="B", help="snippets per step and process (default 4)")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default auto (CUDA when available)")
     parser.add_argument("--resume", action="store_true", help="continue OUT/last.ckpt exactly")
@@ -103,25 +111,44 @@ def _rerun_path(values) -> str | None:
         return None
     if values == ["off"]:
         return ""
+    from scvo.cli._common import check_output_file
+
     if len(values) == 2 and values[0] == "save":
-        return values[1]
+        return str(check_output_file(values[1], "--rerun save"))
     if len(values) == 1 and values[0].endswith(".rrd"):
-        return values[0]
+        return str(check_output_file(values[0], "--rerun"))
     raise ValueError(f"--rerun: expected 'save FILE.rrd' or 'off', got {' '.join(values)!r}")
+
+
+# restated so that building the parser imports nothing; a test checks them against training.data.config
+_PRESETS = ("kitti", "ddad", "nyu", "tum", "bonn", "cpu-small", "cpu-tiny")
+_PRESET_KEYS = ("preset", "data.preset")  # --set aliases of --preset (the README's form)
+
+
+def _preset(name, option: str) -> tuple[int, int]:
+    from scvo.cli._common import OptionError
+
+    if not isinstance(name, str) or name.lower() not in _PRESETS:
+        raise OptionError(f"{option}: unknown size preset {name!r} (known: {', '.join(_PRESETS)})")
+    from training.data.config import preset_size
+
+    return preset_size(name)
 
 
 def overrides_from_args(args: argparse.Namespace) -> dict:
     """The dotted config keys the command line sets (only those given)."""
-    import yaml
-
-    from scvo.cli._common import parse_size
+    from scvo.cli._common import OptionError, parse_set_items, parse_size
 
     out: dict = {}
     if args.data:
         out["data.sequences"] = list(args.data)
     out["out_dir"] = args.out
+    if args.size and getattr(args, "preset", None):
+        raise OptionError("--size and --preset both set the resolution; give one")
     if args.size:
         out["size"] = parse_size(args.size)
+    if getattr(args, "preset", None):
+        out["size"] = _preset(args.preset, "--preset")
     if args.seed is not None:
         out["seed"] = args.seed
     for attr, key in _FLAG_KEYS.items():
@@ -138,14 +165,11 @@ def overrides_from_args(args: argparse.Namespace) -> dict:
     for attr, (key, value) in _ABLATIONS.items():
         if getattr(args, attr):
             out[key] = value
-    for item in args.set:
-        key, sep, text = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
-        try:
-            out[key.strip()] = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise ValueError(f"--set {key}: value {text!r} is not valid YAML ({exc})") from None
+    for key, value in parse_set_items(args.set).items():
+        if key in _PRESET_KEYS:
+            out["size"] = _preset(value, f"--set {key}")
+        else:
+            out[key] = value
     return out
 
 
@@ -173,7 +197,25 @@ def resolve(args: argparse.Namespace):
     return cfg, False
 
 
+def _check_paths(args: argparse.Namespace) -> None:
+    """Missing inputs as one line before torch is imported (that takes seconds)."""
+    from scvo.cli._common import require_checkpoint_path, require_sequence_path
+
+    for seq in args.data or []:
+        require_sequence_path(seq)
+    for ckpt in (args.init_checkpoint,):
+        if ckpt:
+            require_checkpoint_path(ckpt)
+    if args.imagenet_encoder and not Path(args.imagenet_encoder).is_file():
+        from scvo.cli._common import OptionError
+
+        raise OptionError(f"--imagenet-encoder {args.imagenet_encoder}: file not found")
+
+
 def run(args: argparse.Namespace) -> int:
+    overrides_from_args(args)  # option errors (sizes, --set, --rerun) first, before anything heavy
+    if not args.print_config:  # printing a config needs none of its files
+        _check_paths(args)
     cfg, resume = resolve(args)
     if args.print_config:
         import yaml

@@ -44,6 +44,21 @@ def test_flags_map_to_config(tmp_path, capsys):
     assert cfg["log"]["rerun"] == str(tmp_path / "t.rrd")
 
 
+@pytest.mark.parametrize("flags", [["--preset", "kitti"], ["--set", "data.preset=kitti"], ["--set", "preset=KITTI"]])
+def test_size_presets_from_the_command_line(tmp_path, capsys, flags):
+    """The README's `--set data.preset=kitti` works, as does --preset; the help's list is the library's."""
+    from training.data.config import PRESETS
+
+    from scvo.cli.train import _PRESETS
+
+    assert set(_PRESETS) == set(PRESETS)
+    assert main(["train", "--data", "a", "--out", str(tmp_path / "r"), *flags, "--print-config"]) == 0
+    cfg = yaml.safe_load(capsys.readouterr().out)
+    assert (cfg["model"]["width"], cfg["model"]["height"]) == PRESETS["kitti"] == (cfg["data"]["width"], cfg["data"]["height"])
+    assert main(["train", "--data", "a", "--out", str(tmp_path / "r"), "--size", "64x64", "--preset", "tum"]) == 2
+    assert "give one" in capsys.readouterr().err
+
+
 def test_train_resume_and_eval_depth(synth_dir, tmp_path, capsys):
     run = tmp_path / "run"
     base = ["train", "--out", str(run), *_common(synth_dir, tmp_path), "--val-every", "2", "--checkpoint-every", "2"]
@@ -87,14 +102,18 @@ def test_eval_depth_on_real_7scenes(shared_data, tmp_path, capsys):
     "extra, message",
     [
         ([], "no training data"),
-        (["--data", "x", "--set", "optim.bogus=1"], "unknown config key 'optim.bogus'"),
-        (["--data", "x", "--size", "65x64"], "not a positive multiple of 32"),
-        (["--data", "x", "--set", "noequals"], "expected KEY=VALUE"),
+        (["--data", "{tmp}", "--set", "optim.bogus=1"], "unknown config key 'optim.bogus'"),
+        (["--data", "{tmp}", "--size", "65x64"], "not a positive multiple of 32"),
+        (["--data", "{tmp}", "--set", "noequals"], "expected KEY=VALUE"),
         (["--resume"], "last.ckpt not found"),
-        (["--data", "x", "--rerun", "spawn"], "--rerun: expected"),
+        (["--data", "{tmp}", "--rerun", "spawn"], "--rerun: expected"),
+        (["--data", "x"], "x: no such file or folder"),
+        (["--data", "{tmp}", "--preset", "huge"], "unknown size preset 'huge'"),
+        (["--data", "{tmp}", "--set", "data.preset=huge"], "--set data.preset: unknown size preset 'huge'"),
     ],
 )
 def test_errors_are_one_line_exit_2(tmp_path, capsys, extra, message):
+    extra = [e.replace("{tmp}", str(tmp_path)) for e in extra]
     assert main(["train", "--out", str(tmp_path / "r"), *extra]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("scvo: error:") and message in err and "\n" not in err
