@@ -236,7 +236,9 @@ class Trainer:
             pose_net.load_imagenet_encoder(cfg.init.imagenet_encoder)
         if cfg.init.checkpoint:
             src = load_checkpoint(cfg.init.checkpoint, build=False)
-            if config_to_dict(src.model_config) != config_to_dict(cfg.model):
+            # the nets are fully convolutional: weights trained at one input size initialise another
+            theirs, ours = (dict(config_to_dict(m), width=0, height=0) for m in (src.model_config, cfg.model))
+            if theirs != ours:
                 raise ValueError(f"{cfg.init.checkpoint}: its model config {config_to_dict(src.model_config)} "
                                  f"differs from this run's {config_to_dict(cfg.model)}")
             depth_net.load_state_dict(src.depth_state_dict)
@@ -489,20 +491,28 @@ class Trainer:
 
     # --- the loop -------------------------------------------------------------------------------
 
-    def fit(self) -> TrainResult:
+    def fit(self, time_budget_s: float | None = None) -> TrainResult:
+        """Train to ``optim.iterations``, or until ``time_budget_s`` seconds of training (``elapsed_s``,
+        kept across resumes) have passed; either way last.ckpt is written at the end. With a budget
+        the progress bar counts seconds and shows the iteration and the time left."""
         from tqdm import tqdm
 
         from training.data import set_loader_epoch
 
         cfg, o = self.cfg, self.cfg.optim
         result = TrainResult(self.out_dir, self.iteration)
-        bar = tqdm(total=o.iterations, initial=self.iteration, desc=f"train {cfg.loss.mode}", unit="it",
+        budget = None if time_budget_s is None else float(time_budget_s)
+        bar = tqdm(total=o.iterations if budget is None else round(budget),
+                   initial=self.iteration if budget is None else min(round(self.elapsed_s), round(budget)),
+                   desc=f"train {cfg.loss.mode}", unit="it" if budget is None else "s",
+                   bar_format=None if budget is None else "{desc}: {percentage:3.0f}%|{bar}| {n}/{total} s{postfix}",
                    disable=not (self.is_main and cfg.log.progress), dynamic_ncols=True)
+        out_of_time = budget is not None and self.elapsed_s >= budget
         window: list[dict] = []
         t_window = time.perf_counter()
         t_last = time.perf_counter()
         try:
-            while self.iteration < o.iterations:
+            while self.iteration < o.iterations and not out_of_time:
                 epoch, offset = divmod(self.iteration, self.steps_per_epoch)
                 set_loader_epoch(self.train_loader, epoch)
                 self._skipper.skip = offset * o.batch_size
@@ -514,22 +524,28 @@ class Trainer:
                     t_last = now
                     result.history.append({"iteration": self.iteration, **values})
                     window.append(values)
-                    bar.update(1)
+                    if budget is None:
+                        bar.update(1)
+                    else:  # the budget is agreed by all ranks (their clocks differ)
+                        out_of_time = bool(D.broadcast_object(self.elapsed_s >= budget))
+                        bar.update(min(round(self.elapsed_s), round(budget)) - bar.n)
                     if self.is_main:
-                        bar.set_postfix({k[:5]: f"{values[k]:.4f}" for k in ("total", *TERMS) if values[k] != 0.0},
-                                        refresh=False)
-                    if self.iteration % o.log_every == 0 or self.iteration == o.iterations:
+                        post = {k[:5]: f"{values[k]:.4f}" for k in ("total", *TERMS) if values[k] != 0.0}
+                        if budget is not None:
+                            post = {"it": self.iteration, **post, "left": f"{max(budget - self.elapsed_s, 0):.0f}s"}
+                        bar.set_postfix(post, refresh=False)
+                    if self.iteration % o.log_every == 0 or self.iteration == o.iterations or out_of_time:
                         self._log_window(window, epoch, now - t_window)
                         window, t_window = [], now
                     if o.val_every and self.iteration % o.val_every == 0:
                         self._validate_and_keep_best(result, epoch)
                         t_last = time.perf_counter()
-                    if self.iteration % o.checkpoint_every == 0 or self.iteration == o.iterations:
+                    if self.iteration % o.checkpoint_every == 0 or self.iteration == o.iterations or out_of_time:
                         self.last_checkpoint = self._write(LAST)
                         if self.is_main:
                             snapshot(self.out_dir, self.iteration, o.keep_last)
                         t_last = time.perf_counter()
-                    if self.iteration >= o.iterations:
+                    if self.iteration >= o.iterations or out_of_time:
                         break
         finally:
             bar.close()

@@ -24,6 +24,7 @@ SUBCOMMANDS = [
     "eval",
     "train",
     "adapt",
+    "adapt",
     "eval_depth",
     "pseudo_depth",
     "depth",

@@ -49,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", metavar="N", help="torch CPU threads (default: torch's)")
     parser.add_argument("--guess-intrinsics", action="store_true",
                         help="accept intrinsics guessed from a field of view when the sequence states none")
+    parser.add_argument("--adapt-minutes", type=float, metavar="M",
+                        help="monocular without --checkpoint: minutes of adaptation to this sequence before the VO "
+                             "(default: scvo adapt's; 0 = the shipped model as is); the model goes to OUT/adapt")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_sequence_arguments(parser)
 
@@ -122,11 +125,7 @@ def build_config(args: argparse.Namespace):
         flags["fusion"] = False
     flags.update(parse_overrides(args.overrides))
     cfg = apply_overrides(cfg, flags) if flags else dataclasses.replace(cfg)
-    if cfg.depth == "net" and cfg.net.checkpoint is None:
-        from scvo.cli import CliError
-
-        raise CliError("monocular mode (--depth net) needs --checkpoint (a scvo checkpoint with DepthNet and PoseNet)")
-    return cfg
+    return cfg  # monocular without --checkpoint: run() adapts a model (scvo.workflows)
 
 
 def open_for_vo(path, cfg, args: argparse.Namespace):
@@ -194,9 +193,18 @@ def run(args: argparse.Namespace) -> int:
     rerun = parse_rerun_spec(args.rerun)  # option errors before any work
     cfg = build_config(args)
     seq = open_for_vo(args.sequence, cfg, args)
+    out = Path(args.out) if args.out else Path("scvo_runs") / seq.name
+    from scvo.cli._common import sequence_options
+    from scvo.workflows import prepare_monocular
+
+    # monocular: no --checkpoint -> adapt the shipped model to this sequence; the model's training size unless --size
+    cfg, _, changed = prepare_monocular(args.sequence, out, cfg, seq.has_depth, minutes=args.adapt_minutes,
+                                        sequence_options=sequence_options(args), size_given=args.size is not None,
+                                        progress=not args.quiet)
+    if changed:
+        seq = open_for_vo(args.sequence, cfg, args)
     cfg = cfg.resolve(seq.has_depth, str(args.sequence))
     predictor = build_predictor(cfg)  # a bad checkpoint fails here, before any output is written
-    out = Path(args.out) if args.out else Path("scvo_runs") / seq.name
     result = run_vo(seq, cfg, out, predictor=predictor, progress=not args.quiet, rerun=rerun)
     print_summary(result, out)
     return 130 if result.interrupted else 0
