@@ -72,10 +72,6 @@ class DynamicMasks:
     ddiff_cur: np.ndarray  # (H, W) float32, current frame
     ddiff_kf: np.ndarray  # (H, W) float32, keyframe
 
-    @property
-    def fraction_cur(self) -> float:
-        return float(self.cur.mean())
-
 
 def _depth(depth, cfg: DynamicMaskConfig, where: str) -> np.ndarray:
     d = np.asarray(depth, dtype=np.float32)
@@ -173,6 +169,25 @@ def _upsample(x: np.ndarray, shape: tuple[int, int], scale: int) -> np.ndarray:
     return up.view(x.dtype)
 
 
+class _ReducedDepth:
+    """The keyframe's reduced depth, kept while frames are masked against the same keyframe (a hit
+    needs equal contents, compared with a private copy)."""
+
+    def __init__(self):
+        self._entry = None
+
+    def get(self, depth: np.ndarray, halvings: int) -> np.ndarray:
+        e = self._entry
+        if e is not None and e[0] == halvings and e[1].shape == depth.shape and np.array_equal(e[1], depth):
+            return e[2]
+        reduced = depth_pyramid(depth, halvings + 1)[-1]
+        self._entry = (halvings, depth.copy(), reduced)
+        return reduced
+
+
+_KF_REDUCED = _ReducedDepth()
+
+
 def dynamic_mask(
     depth_kf: np.ndarray,
     T_cur_kf: np.ndarray,
@@ -199,7 +214,7 @@ def dynamic_mask(
         raise ValueError(f"dynamic_mask: depth shapes differ: keyframe {d_kf.shape} vs current {d_cur.shape}")
     shape = d_kf.shape
     # the depth test at reduced resolution: 2x2 valid means (depth edges dropped), exact K
-    dk, dc = depth_pyramid(d_kf, cfg.halvings + 1)[-1], depth_pyramid(d_cur, cfg.halvings + 1)[-1]
+    dk, dc = _KF_REDUCED.get(d_kf, cfg.halvings), depth_pyramid(d_cur, cfg.halvings + 1)[-1]
     K_l = intrinsics_pyramid(K, cfg.halvings + 1)[-1]
     scale = 2**cfg.halvings
     T_kf_cur = np.linalg.inv(T_cur_kf)

@@ -228,6 +228,69 @@ def test_nan_guess_and_empty_keyframe(pair, reference):
     _assert_failed_cleanly(direct.align(empty, cur.image, cur.depth, K, np.eye(4)), np.eye(4))
 
 
+def test_lambda_blow_up_is_a_failure_not_ok(pair, reference, monkeypatch):
+    """A cost no step can lower (here: every trial step is made to look worse) ends as no_descent."""
+    _, cur = pair
+    cfg = direct.AlignConfig(lm_lambda_max=1e-2)
+    real_cost = direct._robust_terms
+
+    def worse_after_first(res, sc, ab, c, n, weights=True):
+        cost, w = real_cost(res, sc, ab, c, n, weights)
+        return (cost if weights else cost + 1.0), w  # trial costs (weights=False) never improve
+
+    monkeypatch.setattr(direct, "_robust_terms", worse_after_first)
+    init = _noisy(T_KF_CUR, 0, 0.02, 1.0)
+    r = direct.align(reference, cur.image, cur.depth, K, init, cfg)
+    assert not r.success and r.reason == "no_descent"
+    np.testing.assert_array_equal(r.T_kf_cur, init)
+
+
+def test_level_solve_statuses(pair, reference):
+    _, cur = pair
+    cfg = direct.AlignConfig()
+    frame = direct.prepare_frame(cur.image, cur.depth, K, cfg)
+    T = invert_se3(T_KF_CUR)
+    out = direct.solve_level(reference.levels[0], frame.stacks[0], T, np.array([1.0, 0.0]), cfg, 10)
+    assert out.status == "converged" and out.iterations <= 3  # starting at the solution
+    behind = invert_se3(scenes.pose((0, 180, 0), (0, 0, 0)))
+    out = direct.solve_level(reference.levels[0], frame.stacks[0], behind, np.array([1.0, 0.0]), cfg, 10)
+    assert out.status == "too_few_pixels" and out.residuals is None
+    # too few residuals at the finest level: a failure (no coarser state is returned)
+    strict = direct.AlignConfig(min_level_points=2 * len(reference.levels[0].points) + 1)  # > photo + geo rows
+    ref = direct.prepare_reference(pair[0].image, pair[0].depth, K, strict)
+    r = direct.align(ref, cur.image, cur.depth, K, np.eye(4), strict)
+    assert not r.success and r.reason == "too_few_pixels"
+
+
+def test_lm_schedule_config_errors():
+    with pytest.raises(ValueError, match="lm_lambda_decrease"):
+        direct.AlignConfig(lm_lambda_decrease=1.5)
+    with pytest.raises(ValueError, match="lm_lambda_min"):
+        direct.AlignConfig(lm_lambda_init=1e4)
+    with pytest.raises(ValueError, match="min_level_points"):
+        direct.AlignConfig(min_level_points=3)
+    with pytest.raises(ValueError, match="coarse_points_factor"):
+        direct.AlignConfig(coarse_points_factor=1.5)
+
+
+def test_prepared_frame_is_reused_only_for_equal_contents(pair, reference, monkeypatch):
+    _, cur = pair
+    calls = []
+    real = direct.prepare_frame
+    monkeypatch.setattr(direct, "prepare_frame", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(direct, "_LAST_FRAME", direct._FrameCache())
+    image, depth = cur.image.copy(), cur.depth.copy()
+    r1 = direct.align(reference, image, depth, K, np.eye(4))
+    r2 = direct.align(reference, image, depth, K, np.eye(4))
+    assert len(calls) == 1 and np.array_equal(r1.T_kf_cur, r2.T_kf_cur)
+    depth[10:20, 10:20] += 0.5  # changed in place: prepared again
+    direct.align(reference, image, depth, K, np.eye(4))
+    assert len(calls) == 2
+    direct.align(reference, image, None, K, np.eye(4))  # no depth: another frame
+    direct.align(reference, image, depth, K * np.array([[1.01], [1], [1]]), np.eye(4))  # other K
+    assert len(calls) == 4
+
+
 # --- masks -------------------------------------------------------------------------------------------
 
 

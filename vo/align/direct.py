@@ -37,6 +37,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Literal
 
+import cv2
 import numpy as np
 
 from vo.align.pyramid import (
@@ -65,7 +66,8 @@ class AlignConfig:
     # pyramid and selection
     levels: int = 4  # 320x256 -> 40x32 at the coarsest level
     iterations: tuple[int, ...] = (4, 4, 6, 10)  # LM iterations per level, finest level first
-    num_points: int = 2500  # selected keyframe points per level (block-wise gradient maxima)
+    num_points: int = 2500  # selected keyframe points at the finest level (block-wise gradient maxima)
+    coarse_points_factor: float = 1.0  # level l selects num_points * factor^l points (coarse levels only guide)
     grad_threshold: float = 0.01  # |grad I| per pixel (I in [0, 1]) below which a point is geometric-only
     min_depth: float = 0.1  # depth units (metres for sensor depth)
     max_depth: float = 10.0
@@ -94,6 +96,7 @@ class AlignConfig:
     min_level_points: int = 30  # residuals a level needs to be solved (a coarser one is skipped below it)
     step_tol_translation: float = 1e-4  # depth units; a level stops when a step is smaller
     step_tol_rotation: float = 1e-4  # rad
+    coarse_step_tol_factor: float = 1.0  # level l stops at the tolerances x factor^l (its pixels are 2^l wider)
     information_scale: float = 1.0  # multiplies the Gauss-Newton information (pixels are correlated)
     # tracking-loss detection
     min_valid_points: int = 150  # valid residual points at the finest level
@@ -126,6 +129,11 @@ class AlignConfig:
             raise ValueError(
                 "AlignConfig: need 0 < lm_lambda_min <= lm_lambda_init <= lm_lambda_max, got "
                 f"{self.lm_lambda_min}, {self.lm_lambda_init}, {self.lm_lambda_max}"
+            )
+        if not (0 < self.coarse_points_factor <= 1 and self.coarse_step_tol_factor >= 1):
+            raise ValueError(
+                "AlignConfig: need 0 < coarse_points_factor <= 1 and coarse_step_tol_factor >= 1, got "
+                f"{self.coarse_points_factor}, {self.coarse_step_tol_factor}"
             )
         if self.min_level_points < 8:
             raise ValueError(f"AlignConfig.min_level_points must be >= 8 (8 unknowns), got {self.min_level_points}")
@@ -178,8 +186,7 @@ def _pool_mask(mask: np.ndarray, levels: int) -> list[np.ndarray]:
     for _ in range(levels - 1):
         m = out[-1]
         m = m[: m.shape[0] - m.shape[0] % 2, : m.shape[1] - m.shape[1] % 2]
-        h, w = m.shape
-        out.append(m.reshape(h // 2, 2, w // 2, 2).any(axis=(1, 3)))
+        out.append(m[0::2, 0::2] | m[0::2, 1::2] | m[1::2, 0::2] | m[1::2, 1::2])  # 10x faster than .any(axis=(1, 3))
     return out
 
 
@@ -234,7 +241,7 @@ def prepare_reference(
     Ks = intrinsics_pyramid(K, cfg.levels)
     exs = _pool_mask(ex, cfg.levels) if ex is not None else [None] * cfg.levels
     levels = []
-    for img, dep, Kl, exl in zip(grays, depths, Ks, exs):
+    for lvl, (img, dep, Kl, exl) in enumerate(zip(grays, depths, Ks, exs)):
         h, w = img.shape
         gx, gy = image_gradients(img)
         _, _, usable = depth_gradients(dep, cfg.depth_edge_ratio)
@@ -243,7 +250,7 @@ def prepare_reference(
         if exl is not None:
             usable &= ~exl
         mag = np.sqrt(gx * gx + gy * gy)
-        idx = _select_points(np.where(usable, mag, -1.0), cfg.num_points)
+        idx = _select_points(np.where(usable, mag, -1.0), max(int(round(cfg.num_points * cfg.coarse_points_factor**lvl)), 50))
         vv, uu = np.divmod(idx, w)
         z = dep.reshape(-1)[idx].astype(np.float32)
         fx, fy, cx, cy = Kl[0, 0], Kl[1, 1], Kl[0, 2], Kl[1, 2]
@@ -298,7 +305,7 @@ def prepare_frame(image: np.ndarray, depth: np.ndarray | None, K: np.ndarray, cf
         d = np.where(d >= cfg.min_depth, d, np.float32(0))
         for img, dep in zip(grays, depth_pyramid(d, cfg.levels, cfg.depth_edge_ratio)):
             gx, gy, usable = depth_gradients(dep, cfg.depth_edge_ratio)
-            stacks.append(np.ascontiguousarray(np.stack([img, np.where(usable, dep, 0), gx, gy], axis=-1)))
+            stacks.append(cv2.merge([img, np.where(usable, dep, np.float32(0)), gx, gy]))  # (H, W, 4)
         return AlignmentFrame(K=K, shape=gray.shape, stacks=stacks, has_depth=True)
     stacks = [np.ascontiguousarray(img[..., None]) for img in grays]
     return AlignmentFrame(K=K, shape=gray.shape, stacks=stacks, has_depth=False)
@@ -312,7 +319,9 @@ class Residuals:
     """Residuals and Jacobians of one level at one estimate, over all the level's N points.
 
     Masks say which points have each residual; elsewhere residuals are 0 and rows are finite, so
-    weighted sums need no index selection (cheaper than gathering subsets at these sizes).
+    weighted sums need no index selection (cheaper than gathering subsets at these sizes). Both
+    terms live in one stacked vector (photometric rows first), so the normal equations are one
+    product; the per-term fields are views of it.
     """
 
     valid: np.ndarray  # (N,) bool: projects inside the current frame, in front, not excluded
@@ -322,6 +331,9 @@ class Residuals:
     m_geo: np.ndarray
     r_geo: np.ndarray
     J_geo: np.ndarray | None
+    m: np.ndarray = field(repr=False, default=None)  # (2N,) bool: m_photo then m_geo
+    r: np.ndarray = field(repr=False, default=None)  # (2N,) float32
+    J: np.ndarray | None = field(repr=False, default=None)  # (2N, 8) float32 (zero rows for an unused term)
 
 
 _POSE_COLS = np.array([1, 1, 1, 1, 1, 1, 0, 0], np.float32)
@@ -343,6 +355,7 @@ def evaluate_residuals(
     K = level.K
     R = T_cur_kf[:3, :3]
     X = level.points
+    n = len(X)
     # K (R X + t) in one product: (u z, v z, z)
     q = X @ (K @ R).astype(np.float32).T + (K @ T_cur_kf[:3, 3]).astype(np.float32)
     z = q[:, 2]
@@ -360,41 +373,59 @@ def evaluate_residuals(
         valid &= ~exclude[vi, ui]
     vals = np.einsum("nkc,nk->nc", corners, wts)
     a, b = brightness
-    zero = np.float32(0)
-    n = len(X)
+    m = np.zeros(2 * n, bool)
+    r = np.zeros(2 * n, np.float32)
+    J = np.empty((2 * n, 8), np.float32) if with_jacobians else None
+    use_photo = cfg.use_photometric
+    use_geo = cfg.use_geometric and stack.shape[2] > 1
 
-    if cfg.use_photometric:
-        m_photo = valid & level.photo_ok
-        r_photo = np.where(m_photo, vals[:, 0] - (np.float32(a) * level.intensity + np.float32(b)), zero)
-        # inverse-compositional pose columns scale with the gain a; brightness columns do not
-        J_photo = level.J_photo * (_POSE_COLS * np.float32(a - 1) + 1) if with_jacobians else None
-    else:
-        m_photo, r_photo, J_photo = np.zeros(n, bool), np.zeros(n, np.float32), None
+    if use_photo:
+        m_photo = np.logical_and(valid, level.photo_ok, out=m[:n])
+        np.copyto(r[:n], vals[:, 0] - (np.float32(a) * level.intensity + np.float32(b)), where=m_photo)
+        if with_jacobians:
+            # inverse-compositional pose columns scale with the gain a; brightness columns do not
+            np.multiply(level.J_photo, _POSE_COLS * np.float32(a - 1) + 1, out=J[:n])
+    elif with_jacobians:
+        J[:n] = 0
 
-    if cfg.use_geometric and stack.shape[2] > 1:
-        m_geo = valid & (corners[:, :, 1].min(axis=1) > 0)  # all four neighbours need a usable depth
+    if use_geo:
+        d4 = corners[:, :, 1]  # four usable neighbours (min of 4 columns: a reduce over axis 1 is 10x slower)
+        m_geo = np.logical_and(valid, np.minimum(np.minimum(d4[:, 0], d4[:, 1]), np.minimum(d4[:, 2], d4[:, 3])) > 0, out=m[n:])
         dc = vals[:, 1]
         ssum = dc + zs
-        r_geo = np.where(m_geo, (dc - zs) / ssum, zero)
+        np.copyto(r[n:], (dc - zs) / ssum, where=m_geo)
         if with_jacobians:
             gu, gv = vals[:, 2], vals[:, 3]
             # d r / d Y = (2 z · dD_cur(q)/dY - 2 D_cur(q) · e_z) / (D_cur + z)^2
             inv = 2.0 / (ssum * ssum)
             k = zs * inv
+            kz = k * iz
             dr_dY = np.empty((n, 3), np.float32)
-            dr_dY[:, 0] = gu * fx * iz * k
-            dr_dY[:, 1] = gv * fy * iz * k
-            dr_dY[:, 2] = -(gu * (u - cx) + gv * (v - cy)) * iz * k - dc * inv  # fx Y_x / z = u - cx
+            dr_dY[:, 0] = gu * fx * kz
+            dr_dY[:, 1] = gv * fy * kz
+            dr_dY[:, 2] = -(gu * (u - cx) + gv * (v - cy)) * kz - dc * inv  # fx Y_x / z = u - cx
             c = dr_dY @ R.astype(np.float32)  # chain through Y = R (X + v + w x X) + t
-            J_geo = np.zeros((n, 8), np.float32)
-            J_geo[:, :3] = c
-            J_geo[:, 3:6] = _cross(X, c)
-        else:
-            J_geo = None
-    else:
-        m_geo, r_geo, J_geo = np.zeros(n, bool), np.zeros(n, np.float32), None
+            Jg = J[n:]
+            Jg[:, :3] = c
+            Jg[:, 3] = X[:, 1] * c[:, 2] - X[:, 2] * c[:, 1]  # X x c
+            Jg[:, 4] = X[:, 2] * c[:, 0] - X[:, 0] * c[:, 2]
+            Jg[:, 5] = X[:, 0] * c[:, 1] - X[:, 1] * c[:, 0]
+            Jg[:, 6:] = 0
+    elif with_jacobians:
+        J[n:] = 0
 
-    return Residuals(valid, m_photo, r_photo, J_photo, m_geo, r_geo, J_geo)
+    return Residuals(
+        valid,
+        m[:n],
+        r[:n],
+        J[:n] if (with_jacobians and use_photo) else None,
+        m[n:],
+        r[n:],
+        J[n:] if (with_jacobians and use_geo) else None,
+        m,
+        r,
+        J,
+    )
 
 
 def _abs_median(r: np.ndarray) -> float:
@@ -408,29 +439,6 @@ def _robust_scale(r: np.ndarray, floor: float) -> float:
     if len(r) == 0:
         return floor
     return max(1.4826 * _abs_median(r), floor)
-
-
-def _weights(x: np.ndarray, cfg: AlignConfig) -> np.ndarray:
-    """IRLS weights psi(x)/x of the robust loss for normalised residuals x."""
-    ax = np.abs(x)
-    if cfg.robust_loss == "huber":
-        return np.where(ax <= cfg.huber_k, 1.0, cfg.huber_k / np.maximum(ax, 1e-12)).astype(np.float32)
-    if cfg.robust_loss == "cauchy":
-        return (1.0 / (1.0 + (ax / cfg.cauchy_c) ** 2)).astype(np.float32)
-    t = np.clip(1.0 - (ax / cfg.tukey_c) ** 2, 0.0, None)
-    return (t * t).astype(np.float32)
-
-
-def _rho(x: np.ndarray, cfg: AlignConfig) -> np.ndarray:
-    ax = np.abs(x)
-    if cfg.robust_loss == "huber":
-        k = cfg.huber_k
-        return np.where(ax <= k, 0.5 * ax * ax, k * (ax - 0.5 * k))
-    if cfg.robust_loss == "cauchy":
-        c = cfg.cauchy_c
-        return 0.5 * c * c * np.log1p((ax / c) ** 2)
-    c = cfg.tukey_c
-    return (c * c / 6.0) * (1.0 - np.clip(1.0 - (ax / c) ** 2, 0.0, None) ** 3)
 
 
 @dataclass
@@ -448,57 +456,78 @@ def robust_scales(res: Residuals, cfg: AlignConfig) -> Scales:
 
 
 def _count(res: Residuals) -> int:
-    return int(res.m_photo.sum() + res.m_geo.sum())
+    return int(np.count_nonzero(res.m))
+
+
+def brightness_prior_weight(res: Residuals, sc: Scales, cfg: AlignConfig) -> float:
+    """Weight of the prior pulling (a, b) to (1, 0), in the units of the normal equations."""
+    return cfg.brightness_prior * int(np.count_nonzero(res.m_photo)) / sc.photo**2
+
+
+def _robust_terms(res: Residuals, sc: Scales, ab, cfg: AlignConfig, n_points: int, weights: bool = True):
+    """(cost, w): the robust cost the normal equations minimise, divided by the level's point count,
+    and (when ``weights``) the per-row weights of the normal equations (2N,): IRLS weight x term
+    weight / scale^2, 0 where a row has no residual. One pass over the stacked residuals."""
+    n = len(res.r_photo)
+    inv = np.empty(2 * n, np.float32)
+    inv[:n] = 1.0 / sc.photo
+    inv[n:] = 1.0 / sc.geo
+    x = res.r * inv  # residuals are 0 where a row is unused, so rho(x) = 0 there
+    tw = np.empty(2 * n, np.float32)
+    tw[:n] = cfg.photometric_weight
+    tw[n:] = cfg.geometric_weight
+    if cfg.robust_loss == "cauchy":
+        s = x * x * np.float32(1.0 / cfg.cauchy_c**2)
+        cost = 0.5 * cfg.cauchy_c**2 * float(np.dot(tw, np.log1p(s)))
+        w = (1.0 / (1.0 + s)) if weights else None
+    elif cfg.robust_loss == "huber":
+        k = np.float32(cfg.huber_k)
+        ax = np.abs(x)
+        small = ax <= k
+        cost = float(np.dot(tw, np.where(small, 0.5 * x * x, k * (ax - 0.5 * k))))
+        w = np.where(small, np.float32(1), k / np.maximum(ax, np.float32(1e-12))) if weights else None
+    else:
+        c = cfg.tukey_c
+        t = np.clip(1.0 - x * x * np.float32(1.0 / c**2), 0.0, None)
+        cost = (c * c / 6.0) * float(np.dot(tw, 1.0 - t * t * t))
+        w = t * t if weights else None
+    if cfg.affine_brightness and res.m_photo.any():
+        a, b = ab
+        cost += 0.5 * brightness_prior_weight(res, sc, cfg) * ((a - 1.0) ** 2 + b * b)
+    if w is not None:
+        w = (w * (tw * inv * inv)).astype(np.float32) * res.m
+    return cost / max(n_points, 1), w
 
 
 def _cost(res: Residuals, sc: Scales, brightness, cfg: AlignConfig, n_points: int) -> float:
     """The robust cost the normal equations minimise, divided by the level's point count."""
-    cost = 0.0
-    n_photo = int(res.m_photo.sum())
-    if n_photo:
-        cost += cfg.photometric_weight * float(np.sum(_rho(res.r_photo / sc.photo, cfg)))
-        if cfg.affine_brightness:
-            a, b = brightness
-            cost += 0.5 * brightness_prior_weight(res, sc, cfg) * ((a - 1.0) ** 2 + b * b)
-    if res.m_geo.any():
-        cost += cfg.geometric_weight * float(np.sum(_rho(res.r_geo / sc.geo, cfg)))
-    return cost / max(n_points, 1)
+    return _robust_terms(res, sc, brightness, cfg, n_points, weights=False)[0]
 
 
 def residual_weights(res: Residuals, sc: Scales, cfg: AlignConfig) -> tuple[np.ndarray, np.ndarray]:
     """Per-point weights (photometric, geometric) of the normal equations: robust IRLS weight x
     term weight / scale^2, 0 where a point has no such residual. Public for tests and diagnostics."""
-    w_photo = _weights(res.r_photo / sc.photo, cfg) * res.m_photo * np.float32(cfg.photometric_weight / sc.photo**2)
-    w_geo = _weights(res.r_geo / sc.geo, cfg) * res.m_geo * np.float32(cfg.geometric_weight / sc.geo**2)
-    return w_photo, w_geo
+    w = _robust_terms(res, sc, (1.0, 0.0), cfg, 1)[1]
+    n = len(res.r_photo)
+    return w[:n], w[n:]
 
 
-def brightness_prior_weight(res: Residuals, sc: Scales, cfg: AlignConfig) -> float:
-    """Weight of the prior pulling (a, b) to (1, 0), in the units of the normal equations."""
-    return cfg.brightness_prior * int(res.m_photo.sum()) / sc.photo**2
-
-
-def _normal_equations(res: Residuals, sc: Scales, brightness, cfg: AlignConfig):
-    """Robustly weighted Gauss-Newton system H (8x8), g (8,), in units of the normalised residuals."""
-    H = np.zeros((8, 8))
-    g = np.zeros(8)
-    w_photo, w_geo = residual_weights(res, sc, cfg)
-    n_photo = int(res.m_photo.sum())
-    if n_photo:
-        Jw = res.J_photo * w_photo[:, None]
-        H += Jw.T @ res.J_photo
-        g += Jw.T @ res.r_photo
-        if cfg.affine_brightness:
-            a, b = brightness
-            lam = brightness_prior_weight(res, sc, cfg)
-            H[6, 6] += lam
-            H[7, 7] += lam
-            g[6] += lam * (a - 1.0)
-            g[7] += lam * b
-    if res.m_geo.any():
-        Jw = res.J_geo * w_geo[:, None]
-        H += Jw.T @ res.J_geo
-        g += Jw.T @ res.r_geo
+def _normal_equations(res: Residuals, sc: Scales, brightness, cfg: AlignConfig, w: np.ndarray | None = None):
+    """Robustly weighted Gauss-Newton system H (8x8), g (8,), in units of the normalised residuals;
+    ``w``: the row weights of ``_robust_terms`` when already computed."""
+    if w is None:
+        w = _robust_terms(res, sc, brightness, cfg, 1)[1]
+    Jw = res.J * w[:, None]
+    H = (Jw.T @ res.J).astype(np.float64)
+    g = (Jw.T @ res.r).astype(np.float64)
+    n_photo = int(np.count_nonzero(res.m_photo))
+    if n_photo and cfg.affine_brightness:
+        a, b = brightness
+        lam = brightness_prior_weight(res, sc, cfg)
+        H[6, 6] += lam
+        H[7, 7] += lam
+        g[6] += lam * (a - 1.0)
+        g[7] += lam * b
     if not cfg.affine_brightness or n_photo == 0:
         H[6:, :] = 0
         H[:, 6:] = 0
@@ -535,8 +564,44 @@ def align(
     points projecting there are ignored. Keyframe-side exclusions go to ``prepare_reference``.
     """
     cfg = cfg or AlignConfig()
-    frame = prepare_frame(image_cur, depth_cur, K, cfg)
+    frame = _LAST_FRAME.get(image_cur, depth_cur, K, cfg)
     return align_prepared(reference, frame, T_kf_cur_init, cfg, exclude_mask, brightness_init)
+
+
+class _FrameCache:
+    """The last prepared frame: the VO loop aligns one frame several times (a second opinion, a
+    re-alignment with its mask, covisibility edges to other keyframes), and preparing it is a tenth
+    of an alignment. A hit needs equal contents (compared against private copies, so arrays changed
+    in place are noticed), equal K and preparation settings, and at least as many levels."""
+
+    def __init__(self):
+        self._entry = None
+
+    @staticmethod
+    def _key(cfg: AlignConfig, has_depth: bool):
+        return (has_depth and cfg.use_geometric, cfg.min_depth, cfg.max_depth, cfg.depth_edge_ratio)
+
+    def get(self, image, depth, K, cfg: AlignConfig) -> AlignmentFrame:
+        img = np.asarray(image)
+        dep = None if depth is None else np.asarray(depth)
+        key = self._key(cfg, dep is not None)
+        e = self._entry
+        if (
+            e is not None
+            and e[0] == key
+            and len(e[4].stacks) >= cfg.levels
+            and np.array_equal(e[3], np.asarray(K, dtype=np.float64))
+            and e[1].shape == img.shape and e[1].dtype == img.dtype and np.array_equal(e[1], img)
+            and ((dep is None and e[2] is None) or (dep is not None and e[2] is not None and e[2].shape == dep.shape
+                                                    and np.array_equal(e[2], dep, equal_nan=dep.dtype.kind == "f")))
+        ):
+            return e[4]
+        frame = prepare_frame(img, dep, K, cfg)
+        self._entry = (key, img.copy(), None if dep is None else dep.copy(), np.array(K, dtype=np.float64), frame)
+        return frame
+
+
+_LAST_FRAME = _FrameCache()
 
 
 @dataclass
@@ -559,6 +624,7 @@ def solve_level(
     cfg: AlignConfig,
     iterations: int,
     exclude: np.ndarray | None = None,
+    level: int = 0,
 ) -> LevelSolve:
     """Levenberg-Marquardt on one level from (T_cur_kf, brightness).
 
@@ -572,12 +638,14 @@ def solve_level(
     if _count(res) < cfg.min_level_points:
         return LevelSolve(T, ab, None, None, 0, "too_few_pixels")
     sc = robust_scales(res, cfg)
-    cost = _cost(res, sc, ab, cfg, n_points)
+    cost, w = _robust_terms(res, sc, ab, cfg, n_points)
     lam = cfg.lm_lambda_init
     done = 0
+    f = cfg.coarse_step_tol_factor ** level
+    tol_t, tol_r = cfg.step_tol_translation * f, cfg.step_tol_rotation * f
     for _ in range(iterations):
         done += 1
-        H, g = _normal_equations(res, sc, ab, cfg)
+        H, g = _normal_equations(res, sc, ab, cfg, w)
         Hd = H + lam * np.diag(np.diag(H)) + 1e-12 * np.eye(8)
         try:
             step = -np.linalg.solve(Hd, g)
@@ -585,7 +653,7 @@ def solve_level(
             return LevelSolve(T, ab, res, sc, done, "not_finite")
         if not np.all(np.isfinite(step)):
             return LevelSolve(T, ab, res, sc, done, "not_finite")
-        small = np.linalg.norm(step[:3]) < cfg.step_tol_translation and np.linalg.norm(step[3:6]) < cfg.step_tol_rotation
+        small = np.linalg.norm(step[:3]) < tol_t and np.linalg.norm(step[3:6]) < tol_r
         T_new = T @ se3_retract(step[:3], step[3:6])
         ab_new = ab + step[6:] if cfg.affine_brightness else ab
         res_new = evaluate_residuals(ref_l, stack, T_new, tuple(ab_new), cfg, exclude)
@@ -594,7 +662,7 @@ def solve_level(
         if cost_new <= cost:
             T, ab, res = T_new, ab_new, res_new
             sc = robust_scales(res, cfg)
-            cost = _cost(res, sc, ab, cfg, n_points)
+            cost, w = _robust_terms(res, sc, ab, cfg, n_points)
             lam = max(lam * cfg.lm_lambda_decrease, cfg.lm_lambda_min)
             if small:
                 return LevelSolve(T, ab, res, sc, done, "converged")
@@ -706,7 +774,7 @@ def align_prepared(
     total_iters = 0
     n_points = len(reference.levels[0].points)
     for lvl in range(cfg.levels - 1, -1, -1):
-        out = solve_level(reference.levels[lvl], frame.stacks[lvl], T, ab, cfg, cfg.iterations[lvl], exs[lvl])
+        out = solve_level(reference.levels[lvl], frame.stacks[lvl], T, ab, cfg, cfg.iterations[lvl], exs[lvl], lvl)
         total_iters += out.iterations
         if out.status == "too_few_pixels" and lvl > 0:
             continue  # too little overlap at this coarse level: the finer ones decide

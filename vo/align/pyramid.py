@@ -138,15 +138,22 @@ def bilinear_gather(stack: np.ndarray, u: np.ndarray, v: np.ndarray):
     """
     h, w, ch = stack.shape
     inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
-    u = np.where(inside, u, 0)
-    v = np.where(inside, v, 0)
-    u0 = np.minimum(u.astype(np.int32), w - 2)
-    v0 = np.minimum(v.astype(np.int32), h - 2)
-    fu = (u - u0).astype(np.float32)
-    fv = (v - v0).astype(np.float32)
-    idx = (v0 * w + u0)[:, None] + np.array([0, 1, w, w + 1], dtype=np.int32)  # one gather for all four
+    dt = np.result_type(u.dtype, v.dtype, np.float32)
+    u = np.where(inside, u, dt.type(0))
+    v = np.where(inside, v, dt.type(0))
+    # the top-left neighbour, in floating point (no int/float promotion to float64 on the way)
+    u0 = np.minimum(np.floor(u), dt.type(w - 2))
+    v0 = np.minimum(np.floor(v), dt.type(h - 2))
+    fu = (u - u0).astype(np.float32, copy=False)
+    fv = (v - v0).astype(np.float32, copy=False)
+    base = v0.astype(np.int32) * w + u0.astype(np.int32)
+    idx = base[:, None] + np.array([0, 1, w, w + 1], dtype=np.int32)  # one gather for all four
     corners = np.take(stack.reshape(-1, ch), idx, axis=0)  # ~10x faster than fancy indexing here
     gu = 1 - fu
     gv = 1 - fv
-    weights = np.stack([gu * gv, fu * gv, gu * fv, fu * fv], axis=1)
+    weights = np.empty((len(fu), 4), np.float32)
+    np.multiply(gu, gv, out=weights[:, 0])
+    np.multiply(fu, gv, out=weights[:, 1])
+    np.multiply(gu, fv, out=weights[:, 2])
+    np.multiply(fu, fv, out=weights[:, 3])
     return corners, weights, inside
