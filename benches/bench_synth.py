@@ -4,8 +4,8 @@
 
 1. ``generate_sequence`` end to end (the `scvo synth` default: 300 frames at 320x240), wall and
    CPU time (CPU counts every thread: Open3D casts rays on all cores);
-2. a per-stage breakdown over ``--repeat`` frames: ray casting, shading/textures, pseudo-depth,
-   writing the four files;
+2. a per-stage breakdown over ``--repeat`` frames: ray casting, shading/textures, pseudo-depth
+   (network and exact models), the depth sensor model, writing the four files;
 3. the two ways of ray casting movers the design left open: rays moved into each mover's frame
    (cast only inside the projection of its bounding box; what the renderer does) against a
    movers-only ``RaycastingScene`` rebuilt from the posed meshes every frame.
@@ -29,7 +29,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from sequences.synth import SynthConfig, build_world, generate_sequence, simulate_pseudo_depth  # noqa: E402
+from sequences.synth import SynthConfig, build_world, generate_sequence, simulate_pseudo_depth, simulate_sensor_depth  # noqa: E402
 from sequences.synth.generate import _write_frame  # noqa: E402
 
 
@@ -111,13 +111,18 @@ def main() -> int:
     _per_frame("render_frame (cast + shade + sensor noise)", lambda i: r.render_frame(*poses(i), rng), n)
     _per_frame("render_frame without movers", lambda i: r.render_frame(world.T_world_cam[i], [], rng), n)
     frames = [r.render_frame(*poses(i), rng) for i in range(n)]
-    _per_frame("simulate_pseudo_depth", lambda i: simulate_pseudo_depth(frames[i].depth, frames[i].surface, rng, cfg), n)
+    _per_frame("simulate_pseudo_depth (network, default)", lambda i: simulate_pseudo_depth(frames[i].depth, frames[i].surface, rng, cfg), n)
+    exact = dataclasses.replace(cfg, pseudo_model="exact")
+    _per_frame("simulate_pseudo_depth (exact)", lambda i: simulate_pseudo_depth(frames[i].depth, frames[i].surface, rng, exact), n)
+    _per_frame("simulate_sensor_depth (sensor, default)",
+               lambda i: simulate_sensor_depth(frames[i].depth, frames[i].cos_incidence, world.K, rng, cfg), n)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         for d in ("rgb", "depth", "mask", "pseudo_depth"):
             (out / d).mkdir()
         pseudo = simulate_pseudo_depth(frames[0].depth, frames[0].surface, rng, cfg)
-        _per_frame("write rgb/depth/mask PNGs + pseudo npy", lambda i: _write_frame(out, f"{i:06d}", frames[i], pseudo), n)
+        _per_frame("write rgb/depth/mask PNGs + pseudo npy",
+                   lambda i: _write_frame(out, f"{i:06d}", frames[i], frames[i].depth, pseudo), n)
     print("movers (both movers of each frame):")
     _per_frame("rays into body frames, box-culled (used)", lambda i: _movers_transformed(world, r, i), n)
     _per_frame("movers-only scene rebuilt per frame", lambda i: _movers_rebuilt(world, r, i), n)

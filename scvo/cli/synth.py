@@ -2,10 +2,7 @@
 hand-held camera and people-sized objects walking through the view. Per frame: RGB, metric depth,
 the camera pose, a mask of the moving objects and a simulated pseudo-depth; plus the static scene's
 mesh and the movers' swept surface for evaluating maps. Deterministic for a given seed.
-
-Examples:
-  scvo synth out/synth --frames 300 --size 320x240 --movers 2 --seed 0
-  scvo synth out/synth_b --config out/synth/synth_config.yaml --seed 1
+Example: scvo synth out/synth --frames 300 --size 320x240 --movers 2 --seed 0
 """
 
 from __future__ import annotations

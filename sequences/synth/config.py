@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 
 @dataclass
@@ -57,7 +58,28 @@ class SynthConfig:
     fill_strength: float = 0.2
     rgb_noise_std: float = 1.0  # sensor noise, 8-bit grey levels (0 disables)
 
-    # --- pseudo-depth (simulated single-image teacher) ----------------------------------------------
+    # --- depth sensor (sequences/synth/sensor.py: a structured-light camera, Kinect v1 class) ----------
+    # "sensor": the written depth has the sensor's noise, quantisation and holes; "exact": the ray-cast
+    # z-depth (only the PNG's 1/5000 m quantisation), as before the sensor model existed
+    depth_model: Literal["sensor", "exact"] = "sensor"
+    depth_noise_base: float = 0.0012  # axial sigma = base + quadratic (z - z0)^2 + angle term, metres
+    depth_noise_quadratic: float = 0.0019  # (Nguyen, Izadi & Lovell 2012, fitted on a Kinect v1)
+    depth_noise_z0: float = 0.4
+    depth_noise_angle: float = 0.0001  # x theta^2 / (pi/2 - theta)^2 / sqrt(z)
+    depth_disparity_fb: float = 43.5  # focal (px, native 640 wide) x baseline (m) of the disparity
+    depth_disparity_step: float = 0.125  # disparity quantisation, pixels (1/8: steps of 2.9 mm at 1 m)
+    depth_baseline_m: float = 0.075  # projector to the camera's +x: shadows beside nearer objects (0: none)
+    depth_edge_jump: float = 0.05  # a depth discontinuity: neighbours differ by > this x the nearer depth
+    depth_edge_dropout: float = 0.5  # probability that a pixel within 1 px of a discontinuity is a hole
+    depth_grazing_start_deg: float = 65.0  # holes on grazing surfaces from this incidence angle ...
+    depth_max_incidence_deg: float = 82.0  # ... increasingly often, always beyond this one
+    depth_range_m: tuple[float, float] = (0.4, 8.0)  # the working range; holes outside it
+
+    # --- pseudo-depth (simulated single-image teacher, sequences/synth/pseudo_depth.py) ------------------
+    # "network": errors as a monocular network makes them (boundaries smoothed and shifted, thin
+    # structures flattened into what is behind them, local scale drift); "exact": smoothing within
+    # each surface id (exact object boundaries), as before the network model existed
+    pseudo_model: Literal["network", "exact"] = "network"
     pseudo_scale_range: tuple[float, float] = (0.3, 3.0)  # global scale per frame, log-uniform
     pseudo_shift_range: tuple[float, float] = (-0.3, 0.3)  # shift, a fraction of the smallest depth**gamma
     pseudo_gamma_range: tuple[float, float] = (0.85, 1.15)  # monotone non-linearity depth**gamma
@@ -67,6 +89,14 @@ class SynthConfig:
     pseudo_noise: float = 0.01  # std of the log-depth noise that is smooth within each surface...
     pseudo_noise_cells: int = 12  # ... at this spatial frequency (control-point spacings across the image)
     pseudo_noise_after: float = 0.0003  # white log-depth noise on top (small: normals from it stay usable)
+    # "network" model only:
+    pseudo_boundary_blur_px: float = 2.0  # Gaussian blur of log-depth across everything (soft boundaries)
+    pseudo_boundary_shift_px: float = 1.0  # std of a smooth displacement field: boundaries off the RGB edges
+    pseudo_thin_px: int = 7  # structures nearer than their surroundings and narrower than this (px) are thin ...
+    pseudo_thin_pull: tuple[float, float] = (0.5, 1.15)  # ... pulled this far towards the depth behind them,
+    # per thin part (1 = flattened into the background, > 1 = behind it: an ordering error)
+    pseudo_drift: float = 0.06  # std (log units) of a local scale drift, on top of pseudo_distortion ...
+    pseudo_drift_cells: int = 2  # ... at this spatial frequency
 
     def validate(self) -> None:
         """Raise ValueError naming the field for values the generator cannot work with."""
@@ -92,6 +122,16 @@ class SynthConfig:
             (0 <= self.mover_in_view <= 1, "mover_in_view", "in [0, 1]"),
             (self.mover_points_per_frame >= 1, "mover_points_per_frame", "at least 1"),
             (self.rgb_noise_std >= 0, "rgb_noise_std", "non-negative"),
+            (self.depth_model in ("sensor", "exact"), "depth_model", "'sensor' or 'exact'"),
+            (self.pseudo_model in ("network", "exact"), "pseudo_model", "'network' or 'exact'"),
+            (min(self.depth_noise_base, self.depth_noise_quadratic, self.depth_noise_angle) >= 0,
+             "depth_noise_*", "non-negative"),
+            (self.depth_disparity_fb > 0 and self.depth_disparity_step > 0, "depth_disparity_fb/step", "positive"),
+            (0 <= self.depth_edge_dropout <= 1, "depth_edge_dropout", "in [0, 1]"),
+            (self.depth_edge_jump > 0, "depth_edge_jump", "positive"),
+            (0 < self.depth_grazing_start_deg <= self.depth_max_incidence_deg <= 90, "depth_max_incidence_deg",
+             "at least depth_grazing_start_deg (> 0) and at most 90"),
+            (0 <= self.depth_range_m[0] < self.depth_range_m[1], "depth_range_m", "an increasing range from >= 0"),
             (0 < self.pseudo_scale_range[0] <= self.pseudo_scale_range[1], "pseudo_scale_range",
              "a positive increasing range"),
             (-1 < self.pseudo_shift_range[0] <= self.pseudo_shift_range[1], "pseudo_shift_range",
@@ -102,6 +142,11 @@ class SynthConfig:
             (self.pseudo_noise_cells >= 1, "pseudo_noise_cells", "at least 1"),
             (min(self.pseudo_distortion, self.pseudo_smooth_px, self.pseudo_noise, self.pseudo_noise_after) >= 0,
              "pseudo_*", "non-negative"),
+            (min(self.pseudo_boundary_blur_px, self.pseudo_boundary_shift_px, self.pseudo_drift) >= 0,
+             "pseudo_boundary_*/pseudo_drift", "non-negative"),
+            (self.pseudo_thin_px >= 0, "pseudo_thin_px", "0 (off) or more"),
+            (self.pseudo_thin_pull[0] <= self.pseudo_thin_pull[1], "pseudo_thin_pull", "an increasing range"),
+            (self.pseudo_drift_cells >= 1, "pseudo_drift_cells", "at least 1"),
         ]
         for ok, name, expected in checks:
             if not ok:
@@ -112,4 +157,10 @@ class SynthConfig:
             return f"{self.width}x{self.height}"
         if name == "pseudo_*":
             return (self.pseudo_distortion, self.pseudo_smooth_px, self.pseudo_noise, self.pseudo_noise_after)
+        if name == "pseudo_boundary_*/pseudo_drift":
+            return (self.pseudo_boundary_blur_px, self.pseudo_boundary_shift_px, self.pseudo_drift)
+        if name == "depth_noise_*":
+            return (self.depth_noise_base, self.depth_noise_quadratic, self.depth_noise_angle)
+        if name == "depth_disparity_fb/step":
+            return (self.depth_disparity_fb, self.depth_disparity_step)
         return getattr(self, name)

@@ -16,6 +16,7 @@ from sequences.synth.motion import camera_trajectory, frame_times, mover_traject
 from sequences.synth.pseudo_depth import simulate_pseudo_depth
 from sequences.synth.render import Renderer, intrinsics
 from sequences.synth.scene import MoverModel, StaticScene, build_mover, build_static_scene
+from sequences.synth.sensor import simulate_sensor_depth
 
 DEPTH_SCALE = 5000.0  # TUM: depth PNG value = metres x 5000
 IMAGE_DIRS = ("rgb", "depth", "mask", "pseudo_depth")
@@ -76,11 +77,11 @@ def sample_mover_surfaces(model: MoverModel, T_world_mover: np.ndarray, per_fram
     return world.reshape(-1, 3)
 
 
-def _write_frame(out: Path, name: str, frame, pseudo: np.ndarray) -> None:
+def _write_frame(out: Path, name: str, frame, depth: np.ndarray, pseudo: np.ndarray) -> None:
     import cv2
 
     max_m = 65535 / DEPTH_SCALE  # farther is not representable: invalid (0) rather than clipped
-    depth_png = np.where(frame.depth <= max_m, np.rint(frame.depth * DEPTH_SCALE), 0).astype(np.uint16)
+    depth_png = np.where(depth <= max_m, np.rint(depth * DEPTH_SCALE), 0).astype(np.uint16)
     for path, img in (
         (out / "rgb" / f"{name}.png", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)),
         (out / "depth" / f"{name}.png", depth_png),
@@ -122,8 +123,9 @@ class SyntheticWorld:
     times: np.ndarray  # (N,) seconds
     T_world_cam: np.ndarray  # (N, 4, 4)
     T_world_movers: list[np.ndarray]  # per mover (N, 4, 4)
-    frame_rngs: tuple[np.random.Generator, np.random.Generator]  # sensor noise, pseudo-depth
+    frame_rngs: tuple[np.random.Generator, np.random.Generator]  # RGB sensor noise, pseudo-depth
     ply_rng: np.random.Generator
+    depth_rng: np.random.Generator  # the depth sensor model (its own stream: exact depth draws nothing)
 
     def renderer(self) -> Renderer:
         return Renderer(self.scene, self.movers, self.K, self.cfg)
@@ -134,13 +136,15 @@ def build_world(cfg: SynthConfig) -> SyntheticWorld:
     room and the camera path depend only on the seed and their own settings: the same seed with
     other ``movers`` (or ``frames``: a prefix) gives the same room seen along the same path."""
     cfg.validate()
-    scene_rng, camera_rng, mover_rng, noise_rng, pseudo_rng, ply_rng = np.random.default_rng(cfg.seed).spawn(6)
+    # spawn(7)'s first six children are spawn(6)'s: adding the depth stream changed no other stream
+    scene_rng, camera_rng, mover_rng, noise_rng, pseudo_rng, ply_rng, depth_rng = np.random.default_rng(cfg.seed).spawn(7)
     scene = build_static_scene(cfg, scene_rng)
     T_world_cam = camera_trajectory(cfg, camera_rng)
     movers = [build_mover(cfg, mover_rng) for _ in range(cfg.movers)]
     T_world_movers = mover_trajectories(cfg, mover_rng, scene, movers, T_world_cam)
     return SyntheticWorld(
-        cfg, intrinsics(cfg), scene, movers, frame_times(cfg), T_world_cam, T_world_movers, (noise_rng, pseudo_rng), ply_rng
+        cfg, intrinsics(cfg), scene, movers, frame_times(cfg), T_world_cam, T_world_movers, (noise_rng, pseudo_rng), ply_rng,
+        depth_rng,
     )
 
 
@@ -179,8 +183,9 @@ def generate_sequence(
         pending: deque = deque()
         for i in tqdm(range(cfg.frames), desc="synth", unit="frame", disable=not progress):
             frame = renderer.render_frame(T_world_cam[i], [T[i] for T in T_world_movers], noise_rng)
-            pseudo = simulate_pseudo_depth(frame.depth, frame.surface, pseudo_rng, cfg)
-            pending.append(pool.submit(_write_frame, out, names[i], frame, pseudo))
+            pseudo = simulate_pseudo_depth(frame.depth, frame.surface, pseudo_rng, cfg)  # from the exact depth
+            sensor = simulate_sensor_depth(frame.depth, frame.cos_incidence, K, world.depth_rng, cfg)
+            pending.append(pool.submit(_write_frame, out, names[i], frame, sensor, pseudo))
             while len(pending) > 4:  # bounded: errors surface early and memory stays small
                 pending.popleft().result()
         for f in pending:

@@ -40,6 +40,7 @@ class RenderedFrame:
     mask: np.ndarray  # (H, W) bool, True where a mover is the nearest surface
     surface: np.ndarray  # (H, W) int32 index into Renderer.surfaces, -1 where nothing was hit
     mover: np.ndarray  # (H, W) int16 index of the mover seen, -1 elsewhere
+    cos_incidence: np.ndarray  # (H, W) float32 |cos| of the angle between ray and surface normal, 0 on a miss
 
 
 # the 12 edges of a box whose corner i has coordinates given by the bits of i
@@ -222,9 +223,10 @@ class Renderer:
 
         hit = tri >= 0
         rgb = np.zeros((len(dirs), 3), np.float32)
+        cos = np.zeros(len(dirs), np.float32)
         idx = np.flatnonzero(hit)
         if len(idx):
-            rgb[idx] = self._shade(idx, depth[idx], dirs[idx], point[idx], tri[idx], mover[idx], T_world_movers)
+            rgb[idx], cos[idx] = self._shade(idx, depth[idx], dirs[idx], point[idx], tri[idx], mover[idx], T_world_movers)
         if rng is not None and self.cfg.rgb_noise_std > 0:
             rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(self.cfg.rgb_noise_std)
         h, w = self.height, self.width
@@ -234,11 +236,12 @@ class Renderer:
             mask=(mover >= 0).reshape(h, w),
             surface=np.where(hit, self._tri_surface[np.maximum(tri, 0)], -1).astype(np.int32).reshape(h, w),
             mover=mover.reshape(h, w),
+            cos_incidence=cos.reshape(h, w),
         )
 
-    def _shade(self, idx, depth, d, point, tri, mover, T_world_movers) -> np.ndarray:
-        """Texture albedo x Lambertian shading, 0..255, for the hit pixels ``idx`` (arrays given
-        for those pixels only)."""
+    def _shade(self, idx, depth, d, point, tri, mover, T_world_movers) -> tuple[np.ndarray, np.ndarray]:
+        """Texture albedo x Lambertian shading, 0..255, and |cos| of the incidence angle, for the hit
+        pixels ``idx`` (arrays given for those pixels only)."""
         n = self._tri_normal[tri]
         for m, T_wm in enumerate(T_world_movers):  # movers' normals: body frame -> world
             on_m = np.flatnonzero(mover == m)
@@ -262,4 +265,4 @@ class Renderer:
         shade = np.full(len(idx), self.cfg.ambient, np.float32)
         for l_dir, strength in self._lights:
             shade += strength * np.maximum(np.einsum("nj,j->n", n, l_dir), np.float32(0))
-        return albedo * (shade * np.float32(255.0))[:, None]
+        return albedo * (shade * np.float32(255.0))[:, None], cos

@@ -24,7 +24,8 @@ from sequences.synth import DEPTH_SCALE, SynthConfig, build_world, generate_sequ
 from sequences.trajectory import poses_from_tum_rows, read_tum_trajectory
 from se3_helpers import se3_deg
 
-CFG = SynthConfig(frames=24, width=128, height=96, movers=2, seed=1)
+# the generator's geometry is checked on exact depth (the sensor model: test_synth_sensor.py)
+CFG = SynthConfig(frames=24, width=128, height=96, movers=2, seed=1, depth_model="exact")
 
 
 @dataclasses.dataclass
@@ -450,6 +451,12 @@ def test_cli_writes_the_layout(tmp_path, capsys):
     rc = main(["synth", str(tmp_path / "again"), "--config", str(out / "synth_config.yaml"), "--seed", "5", "--quiet"])
     assert rc == 0
     assert load_config(SynthConfig, tmp_path / "again" / "synth_config.yaml") == dataclasses.replace(cfg, seed=5)
+    assert (cfg.depth_model, cfg.pseudo_model) == ("sensor", "network")  # realism models on by default ...
+    rc = main(["synth", str(tmp_path / "exact"), "--frames", "3", "--size", "32x24", "--exact-depth", "--exact-teacher",
+               "--quiet"])
+    assert rc == 0  # ... the exact versions one flag away
+    exact = load_config(SynthConfig, tmp_path / "exact" / "synth_config.yaml")
+    assert (exact.depth_model, exact.pseudo_model) == ("exact", "exact")
 
 
 @pytest.mark.parametrize(

@@ -14,7 +14,8 @@ import torch
 from depth.geometry import depth_to_normals
 from sequences.synth import SynthConfig, build_world, simulate_pseudo_depth
 
-CFG = SynthConfig(frames=60, width=160, height=120, movers=2, seed=2)
+# the exact model (surface ids, sharp boundaries); the network model: test_synth_teacher_network.py
+CFG = SynthConfig(frames=60, width=160, height=120, movers=2, seed=2, pseudo_model="exact")
 
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,8 @@ FAST_OUT = OutputConfig(map_eval=False, plots=False)
 
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory):
-    """40 frames, 160x120, two people walking through the view."""
+    """40 frames, 160x120, two people walking through the view; the synthetic depth sensor's noise,
+    quantisation and holes (the default depth_model)."""
     out = tmp_path_factory.mktemp("synth") / "seq"
     generate_sequence(out, SynthConfig(frames=40, width=SIZE[0], height=SIZE[1], movers=2, seed=0), progress=False)
     return out
@@ -67,7 +68,9 @@ def test_recovers_the_synthetic_trajectory_and_writes_every_output(synth, masked
     m = result.metrics
     seq = open_sequence(synth)
     assert not result.interrupted and m["frames"] == 40 and m["frames_tracked"] == 40 and m["frames_lost"] == 0
-    assert m["ate"]["rmse"] < 0.01  # metres, SE(3)-aligned, movers walking through the view
+    # metres, SE(3)-aligned, movers walking through the view, sensor depth (measured 1.06 cm; < 1 cm on
+    # the exact depth before the sensor model)
+    assert m["ate"]["rmse"] < 0.02
     assert m["evaluation"]["matched"] == 40 and m["evaluation"]["align"] == "se3"
     # trajectory.txt: valid TUM, every frame, the sequence's stamps, finite, the optimised poses
     traj = read_tum_trajectory(out / "trajectory.txt")
@@ -136,7 +139,7 @@ def test_interrupt_leaves_a_valid_prefix_and_metrics(synth, tmp_path):
     assert m["interrupted"] is True and m["frames"] == 15
     traj = read_tum_trajectory(tmp_path / "trajectory.txt")
     assert len(traj) == 15 and np.all(np.isfinite(traj.T_world_cam))
-    assert m["ate"]["rmse"] < 0.01
+    assert m["ate"]["rmse"] < 0.03  # a sane prefix (measured 1.55 cm on sensor depth)
     assert (tmp_path / "mesh.ply").is_file()
 
 
