@@ -2,7 +2,10 @@
 hand-held camera and people-sized objects walking through the view. Per frame: RGB, metric depth,
 the camera pose, a mask of the moving objects and a simulated pseudo-depth; plus the static scene's
 mesh and the movers' swept surface for evaluating maps. Deterministic for a given seed.
-Example: scvo synth out/synth --frames 300 --size 320x240 --movers 2 --seed 0
+
+Examples:
+  scvo synth out/synth --frames 300 --size 320x240 --movers 2 --seed 0
+  scvo synth out/synth_b --config out/synth/synth_config.yaml --seed 1
 """
 
 from __future__ import annotations
