@@ -17,15 +17,15 @@ class FlowConfig:
     preset: Literal["ultrafast", "fast", "medium"] = "fast"  # cv2.DISOpticalFlow preset
     fb_threshold_px: float = 1.0  # forward-backward disagreement above which a pixel's flow is rejected
     grid_step_px: int = 4  # matches are sampled on this grid of keyframe pixels (well spread)
-    max_matches: int = 3000  # at most this many (a regular subsample of the grid)
+    max_matches: int = 1500  # at most this many (a regular subsample of the grid); 3000 cost 1.5x the CPU time
     border_px: int = 4  # keyframe pixels this close to the border are not used
     min_matches: int = 60  # fewer valid matches: the flow branch fails (fallbacks take over)
     # KLT (cv2.calcOpticalFlowPyrLK) from the keyframe image, started at the chained DIS position:
     # sub-pixel matches without the chain's drift (rendered test views: median error 0.46 -> 0.07 px
     # after 3 chained steps). A match KLT moves farther than klt_max_shift_px is dropped.
     klt_refine: bool = True
-    klt_window_px: int = 11
-    klt_levels: int = 1
+    klt_window_px: int = 9
+    klt_levels: int = 0  # the DIS start is within a pixel or two: no pyramid needed
     klt_max_shift_px: float = 2.0
 
     def __post_init__(self):
@@ -43,7 +43,9 @@ class MotionConfig:
     rotation-compensated median parallax of its inliers is at least ``min_parallax_px``, its inlier
     ratio at least ``min_essential_inlier_ratio`` and the depth gives a scale (enough triangulated
     points, see ``ScaleConfig``); otherwise PnP on the keyframe's DepthNet depth when its inlier
-    ratio is at least ``min_pnp_inlier_ratio``; otherwise PoseNet, otherwise constant velocity.
+    ratio is at least ``min_pnp_inlier_ratio`` (with E's rotation and only the translation from
+    the depth when the parallax is at least ``min_rotation_parallax_px``); otherwise PoseNet,
+    otherwise constant velocity.
     When more than ``max_rigid_disagreement`` of the dense flow disagrees with E's pose, PnP is
     tried as well and the pose with less disagreement wins.
     """
@@ -53,6 +55,11 @@ class MotionConfig:
     # Rotation-compensated median parallax needed for E: below a few pixels many essential matrices
     # fit the static scene within the threshold and RANSAC can lock onto a mover's motion.
     min_parallax_px: float = 2.0
+    # Between this and min_parallax_px, E's rotation is kept and only the translation comes from
+    # the keyframe depth ("rotation_pnp"); below it (no translation to speak of: a turn or a
+    # standing camera) full PnP. KITTI 07 smoke run: full-PnP frames had 1-4.7 deg rotation errors
+    # with a weak DepthNet, E frames 0.02-0.2 deg.
+    min_rotation_parallax_px: float = 0.5
     min_essential_inlier_ratio: float = 0.5
     pnp_threshold_px: float = 1.0  # 2 px let a mover pull small motions (rendered test: 5.6 cm error vs 0.1 cm)
     min_pnp_inlier_ratio: float = 0.3

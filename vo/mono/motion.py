@@ -242,3 +242,50 @@ def pnp_motion(
     if inliers.sum() < cfg.min_inliers:
         return None
     return MotionEstimate(T, inliers, float(inliers.sum()) / len(pts_kf), 0.0, "pnp")
+
+
+def translation_given_rotation(
+    pts_kf: np.ndarray, depth_kf: np.ndarray, pts_cur: np.ndarray, R: np.ndarray, K: np.ndarray, cfg: MotionConfig, iterations: int = 5
+) -> MotionEstimate | None:
+    """T_cur_kf = [R | t] with R given (from the essential matrix) and t from the keyframe depth:
+    linear least squares on the reprojection constraints x_n (R X + t)_z = (R X + t)_x (and y),
+    reweighted (Huber at the PnP threshold) and divided by the point's depth in the current frame.
+    With little parallax E's rotation is still good while its direction is not, and full PnP on
+    network depth trades rotation for depth error; this keeps E's rotation."""
+    ok = np.isfinite(depth_kf) & (depth_kf > 0)
+    if ok.sum() < max(cfg.min_inliers, 6):
+        return None
+    K = np.asarray(K, np.float64)
+    X = backproject(pts_kf[ok], depth_kf[ok], K)
+    RX = X @ np.asarray(R, np.float64).T
+    n = normalise(pts_cur[ok], K)
+    u, v = n[:, 0], n[:, 1]
+    zeros, ones = np.zeros_like(u), np.ones_like(u)
+    A = np.concatenate([np.stack([ones, zeros, -u], 1), np.stack([zeros, ones, -v], 1)])
+    b = np.concatenate([u * RX[:, 2] - RX[:, 0], v * RX[:, 2] - RX[:, 1]])
+    f = 0.5 * (K[0, 0] + K[1, 1])
+    thr = cfg.pnp_threshold_px / f
+    t = np.zeros(3)
+    w = np.ones(len(u))
+    for it in range(iterations + 1):
+        if it == iterations:  # the last solve: inliers only, unweighted
+            w = (err <= thr).astype(np.float64)
+            if w.sum() < 3:
+                return None
+        z = np.maximum(RX[:, 2] + t[2], 1e-6)
+        ww = np.concatenate([w / z, w / z])
+        t_new, *_ = np.linalg.lstsq(A * ww[:, None], b * ww, rcond=None)
+        if not np.all(np.isfinite(t_new)):
+            return None
+        t = t_new
+        Y = RX + t
+        front = Y[:, 2] > 1e-6
+        err = np.full(len(u), np.inf)
+        err[front] = np.hypot(Y[front, 0] / Y[front, 2] - u[front], Y[front, 1] / Y[front, 2] - v[front])
+        w = np.where(err <= thr, 1.0, np.where(np.isfinite(err), thr / np.maximum(err, 1e-15), 0.0))
+    inl_ok = err < thr
+    inliers = np.zeros(len(pts_kf), bool)
+    inliers[np.flatnonzero(ok)[inl_ok]] = True
+    if inliers.sum() < cfg.min_inliers:
+        return None
+    return MotionEstimate(to_T(R, t), inliers, float(inliers.sum()) / len(pts_kf), 0.0, "rotation_pnp")

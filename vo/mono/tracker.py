@@ -35,17 +35,17 @@ from vo.config import VOConfig
 from vo.edges import sigma_information
 from vo.mono.config import MonoConfig
 from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_matches
-from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, to_T
+from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, to_T, translation_given_rotation
 from vo.mono.movers import carry_mask, clean_mask, flow_disagreement
 from vo.mono.scale import scale_from_depth
 from vo.tracker import TrackOutcome, _maybe, orthonormalized
 
-MODELS = ("essential", "pnp", "posenet", "constant_velocity", "refined")
+MODELS = ("essential", "rotation_pnp", "pnp", "posenet", "constant_velocity", "refined")
 
 
 @dataclass
 class FlowTrackOutcome(TrackOutcome):
-    model: str = ""  # "essential" | "pnp" | "posenet" | "constant_velocity"
+    model: str = ""  # "essential" | "rotation_pnp" (E's R, t from depth) | "pnp" | "posenet" | "constant_velocity"
     scale: float = float("nan")  # |t_kf_cur| in keyframe depth units (essential: the depth/triangulation ratio)
     scale_spread: float = float("nan")  # MAD of log(depth / triangulated depth) (essential only)
     parallax_px: float = float("nan")
@@ -162,6 +162,7 @@ class FlowTracker:
         mc, sc = self.mono.motion, self.mono.scale
         if len(m) < self.mono.flow.min_matches:
             return None, "too_few_pixels"
+        e = None
         if mc.policy != "pnp_only":
             e = essential_motion(m.pts_kf, m.pts_cur, self.K, mc)
             if e is not None and e.parallax_px >= mc.min_parallax_px and e.inlier_ratio >= mc.min_essential_inlier_ratio:
@@ -172,6 +173,11 @@ class FlowTracker:
                     if self._plausible(invert_se3(T)):
                         return _Choice("essential", T, e, s.scale, s.spread, e.parallax_px), "ok"
         if mc.policy != "essential_only":
+            if e is not None and e.parallax_px >= mc.min_rotation_parallax_px and e.inlier_ratio >= mc.min_essential_inlier_ratio:
+                inl = e.inliers
+                r = translation_given_rotation(m.pts_kf[inl], m.depth_kf[inl], m.pts_cur[inl], e.T_cur_kf[:3, :3], self.K, mc)
+                if r is not None and r.inlier_ratio >= mc.min_pnp_inlier_ratio and self._plausible(invert_se3(r.T_cur_kf)):
+                    return _Choice("rotation_pnp", r.T_cur_kf, r, float(np.linalg.norm(r.T_cur_kf[:3, 3])), parallax=e.parallax_px), "ok"
             p = self._pnp(m)
             if p is not None:
                 return p, "ok"

@@ -113,3 +113,18 @@ def test_pnp_branch_on_rendered_views_small_motion(sc, scene):
     assert p is not None and p.inlier_ratio > 0.8
     dt, dr = pose_error(np.linalg.inv(p.T_cur_kf), T_kf_cur)
     assert dt < 0.004 and dr < 0.1
+
+
+def test_translation_given_rotation_from_depth(sc):
+    """E's rotation kept, the translation from keyframe depth (in its units), outliers down-weighted."""
+    from vo.mono.motion import translation_given_rotation
+
+    T = sc.pose((1.0, -2.0, 0.5), (0.02, -0.01, 0.03))
+    p0, p1, z = _exact(sc, T, seed=7)
+    d = 3.0 * z  # network units: 3x metres
+    p1 = p1.copy()
+    p1[:40] += 15.0  # 10 % gross outliers
+    r = translation_given_rotation(p0, d, p1, T[:3, :3], sc.K, MotionConfig())
+    assert r is not None and r.inlier_ratio > 0.85 and not r.inliers[:40].any()
+    assert np.allclose(r.T_cur_kf[:3, 3], 3.0 * T[:3, 3], atol=1e-4)
+    assert np.allclose(r.T_cur_kf[:3, :3], T[:3, :3])

@@ -1,0 +1,60 @@
+"""Pose mode "flow" through the VO loop (a random checkpoint: no accuracy claim), its records and overlays."""
+
+import json
+
+import numpy as np
+import pytest
+
+from scvo_base.config import apply_overrides, load_config
+from sequences import open_sequence
+from sequences.synth import SynthConfig, generate_sequence
+from vo.config import OutputConfig, VOConfig
+from vo.pipeline import run_vo
+
+SIZE = (160, 120)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    import torch
+
+    from depth import ModelConfig
+    from depth.checkpoint import save_checkpoint
+    from depth.depth_net import DepthNet
+    from depth.pose_net import PoseNet
+
+    tmp = tmp_path_factory.mktemp("flowrun")
+    generate_sequence(tmp / "seq", SynthConfig(frames=16, width=SIZE[0], height=SIZE[1], movers=1, seed=3), progress=False)
+    torch.manual_seed(0)
+    mc = ModelConfig(width=96, height=64, num_scales=1)
+    ckpt = save_checkpoint(tmp / "rand.ckpt", DepthNet(mc), PoseNet(mc))
+    cfg = VOConfig(size=SIZE, pose="flow", output=OutputConfig(map_eval=False, plots=False))
+    cfg = apply_overrides(cfg, {"net.checkpoint": str(ckpt), "net.threads": 1, "mono.overlay_frames": 3})
+    result = run_vo(open_sequence(tmp / "seq", load_depth=False), cfg, tmp / "out", progress=False)
+    return result, tmp / "out"
+
+
+def test_flow_mode_records_models_and_scales(run):
+    result, out = run
+    m = result.metrics
+    assert m["mode"]["depth"] == "net" and m["mode"]["pose"] == "flow" and m["mode"]["pose_graph"] == "sim3"
+    assert m["frames"] == 16 and np.all(np.isfinite(result.trajectory.T_world_cam))
+    per = m["mono"]["per_frame"]
+    assert [r["frame"] for r in per] == list(range(1, 16))  # every tracked frame, once
+    assert set(m["mono"]["models"]) <= {"essential", "rotation_pnp", "pnp", "posenet", "constant_velocity"}
+    assert sum(m["mono"]["models"].values()) == 15
+    assert all(r["model"] for r in per)
+    assert m["edges"]["covisibility"] == 0  # FLOW_DEFAULTS
+    assert json.loads((out / "metrics.json").read_text())["mono"]["models"] == m["mono"]["models"]
+    assert load_config(VOConfig, out / "config.yaml").pose == "flow"
+
+
+def test_flow_mode_writes_mask_overlays(run):
+    import cv2
+
+    result, out = run
+    paths = result.metrics["mono"]["overlays"]
+    assert len(paths) == 3
+    for p in paths:
+        img = cv2.imread(str(out / p))
+        assert img is not None and img.shape[0] == SIZE[1] and img.shape[1] in (SIZE[0], 2 * SIZE[0])
