@@ -68,14 +68,19 @@ def adapt_for_run(sequence, out_dir, cfg, *, minutes: float | None = None, seque
 
 def prepare_monocular(sequence, out_dir, cfg, has_depth: bool, *, minutes: float | None = None,
                       sequence_options: dict | None = None, size_given: bool = False, progress: bool = True,
-                      adapt_cfg=None, log=print):
+                      adapt_cfg=None, overwrite: bool | None = None, log=print):
     """What ``scvo run`` does before a monocular VO run: without a checkpoint, adapt one
     (``adapt_for_run``); with one, run at its training size unless ``size_given``. Returns
     (cfg, AdaptResult | None, changed) — ``changed``: the sequence must be reopened (size or mode).
-    RGB-D runs (sensor depth) come back unchanged."""
+    RGB-D runs (sensor depth) come back unchanged. ``overwrite`` (not None): refuse an ``out_dir``
+    holding an earlier run's outputs *before* adapting (``vo.outputs.check_out_dir``)."""
     import dataclasses
 
     if needs_model(cfg, has_depth):
+        if overwrite is not None:
+            from vo.outputs import check_out_dir
+
+            check_out_dir(out_dir, overwrite)
         cfg, adapted = adapt_for_run(sequence, out_dir, cfg, minutes=minutes, sequence_options=sequence_options,
                                      size_given=size_given, progress=progress, adapt_cfg=adapt_cfg, log=log)
         return cfg, adapted, True

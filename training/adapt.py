@@ -188,11 +188,14 @@ def adapt(sequence: str | Path, out_dir: str | Path, cfg: AdaptConfig | None = N
         if not resumed:
             save_config(cfg, out_dir / ADAPT_CONFIG_NAME)
         result = trainer.fit(time_budget_s=cfg.minutes * 60)
-    except BaseException:
+    except BaseException as exc:
         if created and out_dir.exists() and not (out_dir / LAST).exists():
             import shutil
 
             shutil.rmtree(out_dir, ignore_errors=True)  # a failed first start leaves no empty folder
+        if isinstance(exc, ValueError) and "snippets" in str(exc) and "batch" in str(exc):
+            raise ValueError(f"{sequence}: too few moving frames to adapt to ({exc}); a smaller batch (--batch-size), "
+                             "the shipped model as is (scvo run --adapt-minutes 0) or --checkpoint CKPT") from None
         raise
     finally:
         shutdown_distributed()

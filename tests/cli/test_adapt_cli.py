@@ -18,7 +18,8 @@ def synth_dir(tmp_path_factory):
     from sequences.synth import SynthConfig, generate_sequence
 
     out = tmp_path_factory.mktemp("synth_adapt_cli") / "seq"
-    generate_sequence(out, SynthConfig(frames=10, width=96, height=80, movers=1, seed=7), progress=False)
+    cfg = SynthConfig(frames=12, width=96, height=80, movers=1, seed=7, camera_speed=0.8)  # moving: snippets pass the filter
+    generate_sequence(out, cfg, progress=False)
     return out
 
 
@@ -69,6 +70,15 @@ def test_video_without_intrinsics_needs_the_guess_flag(video, tmp_path, capsys):
     assert "--guess-intrinsics" in capsys.readouterr().err
 
 
+def test_too_few_moving_frames_says_what_to_do(synth_dir, tmp_path, capsys):
+    out = tmp_path / "ad"
+    assert main(["adapt", str(synth_dir), "--out", str(out), "--checkpoint", "none", "--size", "64x64",
+                 "--batch-size", "64", *FAST]) == 2
+    err = capsys.readouterr().err
+    assert "too few moving frames to adapt to" in err and "--adapt-minutes 0" in err and err.count("\n") == 1
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("bad, message", [
     (["--adapt-minutes", "0"], "minutes must be > 0"),
     (["--checkpoint", "/nonexistent/w.ckpt"], "warm-start checkpoint not found"),
@@ -92,10 +102,10 @@ def test_run_without_checkpoint_adapts_the_shipped_model_and_says_so(video, tmp_
     model = load_checkpoint(out / "adapt" / "model.ckpt", build=False)
     assert model.metadata["warm_start"].endswith("scvo_default.ckpt")
     traj = np.loadtxt(out / "trajectory.txt", ndmin=2)
-    assert len(traj) == 10
-    # a second run reuses the adapted model
+    assert len(traj) == 12
+    # a second run (replacing the VO outputs) reuses the adapted model
     assert main(["run", str(video), "--guess-intrinsics", "--out", str(out), "--adapt-minutes", "0.02",
-                 "--threads", "1", "--no-fusion", "--quiet"]) == 0
+                 "--threads", "1", "--no-fusion", "--quiet", "--overwrite"]) == 0
     assert "reused the finished adaptation" in capsys.readouterr().out
 
 
@@ -106,4 +116,4 @@ def test_run_with_zero_minutes_uses_the_shipped_model_as_is(synth_dir, tmp_path,
     text = capsys.readouterr().out
     assert "as is (no adaptation)" in text and "training size" not in text  # --size given: kept
     assert not (out / "adapt").exists()
-    assert len(np.loadtxt(out / "trajectory.txt", ndmin=2)) == 10
+    assert len(np.loadtxt(out / "trajectory.txt", ndmin=2)) == 12
