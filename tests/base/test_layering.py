@@ -1,27 +1,25 @@
-"""The dependency graph's bottom: scvo_base imports no project package, sequences never imports depth."""
+"""The dependency graph's bottom: scvo_base imports no project package (nor torch), and sequences
+never imports depth, training or vo."""
 
 import subprocess
 import sys
 
-PROJECT = ("scvo", "sequences", "depth", "training", "vo")
+PROJECT = {"scvo", "sequences", "depth", "training", "vo"}
+
+_CODE = """
+import sys
+def top():
+    return sorted({m.split('.')[0] for m in sys.modules})
+import scvo_base.config, scvo_base.jsonio, scvo_base.intrinsics
+print(' '.join(top()))
+import sequences, sequences.synth, sequences.synth.generate
+print(' '.join(top()))
+"""
 
 
-def _loaded_after(stmt: str) -> set[str]:
-    code = f"import sys; {stmt}; print(' '.join(sorted(sys.modules)))"
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
-    return set(out.split())
-
-
-def _top(mods: set[str]) -> set[str]:
-    return {m.split(".")[0] for m in mods}
-
-
-def test_scvo_base_imports_no_project_package_and_no_torch():
-    top = _top(_loaded_after("import scvo_base.config, scvo_base.jsonio, scvo_base.intrinsics"))
-    assert not top & set(PROJECT)
-    assert "torch" not in top
-
-
-def test_sequences_does_not_import_depth_training_or_vo():
-    top = _top(_loaded_after("import sequences, sequences.synth, sequences.synth.generate"))
-    assert not top & {"depth", "training", "vo", "scvo"}
+def test_bottom_package_and_sequences_import_nothing_above_them():
+    out = subprocess.run([sys.executable, "-c", _CODE], check=True, capture_output=True, text=True).stdout
+    base, seq = (set(line.split()) for line in out.splitlines())
+    assert not base & PROJECT and "torch" not in base
+    assert not seq & {"depth", "training", "vo", "scvo"}
+    assert "sequences" in seq and "scvo_base" in seq  # the check saw the imports
