@@ -46,7 +46,10 @@ def resolve_device(device: str | torch.device) -> torch.device:
     """'auto' -> CUDA when available, else CPU; anything else as torch.device."""
     if isinstance(device, str) and device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    device = torch.device(device)
+    try:
+        device = torch.device(device)
+    except (RuntimeError, TypeError):  # torch.device("potato"): a usage error, not a bug
+        raise ValueError(f"device={str(device)!r}: not a torch device (use cpu, cuda, cuda:N or auto)") from None
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device={str(device)!r} but CUDA is not available (use 'cpu' or 'auto')")
     return device

@@ -1,38 +1,44 @@
 """Reading real sequences: TUM RGB-D / BONN / 7-Scenes layouts, KITTI odometry, image folders and
 videos, behind one call, ``open_sequence(path, **options)``; trajectories in TUM/KITTI format.
 
-Kept cheap to import (numpy, OpenCV, SciPy; no torch or open3d).
+Kept cheap to import (numpy, OpenCV, SciPy; no torch or open3d), and lazy: the names below are
+loaded on first use, so that ``sequences.evaluation`` (``scvo eval``) does not pay for OpenCV and
+the readers it never calls.
 """
 
-from sequences.base import Sequence, SequenceOptions, UnreadableFrameError
-from sequences.errors import SequenceError
-from sequences.frame import Frame
-from sequences.intrinsics import GuessWarning
-from sequences.open import detect_format, open_sequence
-from sequences.trajectory import (
-    Trajectory,
-    TumTrajectoryWriter,
-    associate_timestamps,
-    read_kitti_trajectory,
-    read_trajectory,
-    read_tum_trajectory,
-    write_tum_trajectory,
-)
+from __future__ import annotations
 
-__all__ = [
-    "open_sequence",
-    "detect_format",
-    "Sequence",
-    "SequenceOptions",
-    "Frame",
-    "SequenceError",
-    "UnreadableFrameError",
-    "GuessWarning",
-    "Trajectory",
-    "read_trajectory",
-    "read_tum_trajectory",
-    "read_kitti_trajectory",
-    "write_tum_trajectory",
-    "TumTrajectoryWriter",
-    "associate_timestamps",
-]
+import importlib
+
+_WHERE = {
+    "Sequence": "sequences.base",
+    "SequenceOptions": "sequences.base",
+    "UnreadableFrameError": "sequences.base",
+    "SequenceError": "sequences.errors",
+    "Frame": "sequences.frame",
+    "GuessWarning": "sequences.intrinsics",
+    "detect_format": "sequences.open",
+    "open_sequence": "sequences.open",
+    "Trajectory": "sequences.trajectory",
+    "TumTrajectoryWriter": "sequences.trajectory",
+    "associate_timestamps": "sequences.trajectory",
+    "read_kitti_trajectory": "sequences.trajectory",
+    "read_trajectory": "sequences.trajectory",
+    "read_tum_trajectory": "sequences.trajectory",
+    "write_tum_trajectory": "sequences.trajectory",
+}
+
+__all__ = list(_WHERE)
+
+
+def __getattr__(name: str):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'sequences' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))

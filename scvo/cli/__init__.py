@@ -24,7 +24,6 @@ SUBCOMMANDS = [
     "eval",
     "train",
     "adapt",
-    "adapt",
     "eval_depth",
     "pseudo_depth",
     "depth",
@@ -71,10 +70,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """Warnings as ``scvo: warning: ...`` on one line (Python's default adds the file, line number
     and the source line that raised it, which say nothing to a user)."""
-    return f"scvo: warning: {' '.join(str(message).split())}\n"
+    try:
+        (file or sys.stderr).write(f"scvo: warning: {' '.join(str(message).split())}\n")
+    except OSError:
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,9 +88,9 @@ def main(argv: list[str] | None = None) -> int:
     debug = os.environ.get("SCVO_DEBUG", "") not in ("", "0")
     import warnings
 
-    saved_format = warnings.formatwarning
+    saved_show = warnings.showwarning
     if not debug:
-        warnings.formatwarning = _one_line_warning
+        warnings.showwarning = _one_line_warning
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
@@ -102,4 +104,4 @@ def main(argv: list[str] | None = None) -> int:
         print(f"scvo: error: {msg}", file=sys.stderr)
         return EXIT_USAGE
     finally:
-        warnings.formatwarning = saved_format
+        warnings.showwarning = saved_show

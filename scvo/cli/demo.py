@@ -53,10 +53,11 @@ def _synth_config(args):
     import dataclasses
 
     from scvo.cli.synth import overrides
-    from sequences.synth import SynthConfig
 
     opts = overrides(argparse.Namespace(frames=args.frames if args.frames is not None else str(DEMO_FRAMES),
                                         size=args.size, movers=args.movers, seed=args.seed, fps=None))
+    from sequences.synth import SynthConfig  # after the options are checked: a bad one answers at once
+
     return dataclasses.replace(SynthConfig(), **opts)
 
 
@@ -138,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = VOConfig(depth="sensor", size=(scfg.width, scfg.height), use_masks=not args.no_masks)
     seq = open_sequence(seq_dir, size=cfg.size)
     run_dir = run_folder(out, args.no_masks)
-    result = run_vo(seq, cfg, run_dir, progress=not args.quiet, rerun=rerun)
+    result = run_vo(seq, cfg, run_dir, progress=not args.quiet, rerun=rerun, overwrite=True)  # a re-run replaces its own run
     print_summary(result, run_dir)
     print("what the figures mean:")
     for line in explain(result.metrics, masks=not args.no_masks):

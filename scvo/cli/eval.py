@@ -49,11 +49,22 @@ def run(args: argparse.Namespace) -> int:
     import json
     import sys
 
+    from pathlib import Path
+
     from scvo.cli import CliError
+    from scvo.cli._common import check_output_file
+
+    # what needs no numpy, first: a missing file or a bad option answers at once
+    for path in (args.est, args.gt, args.est_times, args.gt_times):
+        if path is not None and not Path(path).is_file():
+            raise CliError(f"{path}: file not found" if not Path(path).exists() else f"{path}: not a file")
+    if args.plot is not None:
+        if not args.plot.lower().endswith(".png"):
+            raise CliError(f"--plot expects a .png file name, got {args.plot!r}")
+        check_output_file(args.plot, "--plot")
+
     from sequences.evaluation import evaluate_trajectory, read_trajectory_pair
 
-    if args.plot is not None and not args.plot.lower().endswith(".png"):
-        raise CliError(f"--plot expects a .png file name, got {args.plot!r}")
     est, gt, association, timed = read_trajectory_pair(
         args.est, args.gt, est_times=args.est_times, gt_times=args.gt_times
     )

@@ -93,10 +93,10 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
     import time
 
-    from depth.config import load_config
-    from sequences.synth import SynthConfig, generate_sequence
+    opts = overrides(args)  # option errors come before any work (and any heavy import)
 
-    opts = overrides(args)  # option errors come before any work
+    from scvo_base.config import load_config
+    from sequences.synth import SynthConfig, generate_sequence
     cfg = load_config(SynthConfig, args.config) if args.config else SynthConfig()
     cfg = dataclasses.replace(cfg, **opts)
     start = time.perf_counter()

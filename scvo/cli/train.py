@@ -212,6 +212,15 @@ def _check_paths(args: argparse.Namespace) -> None:
         raise OptionError(f"--imagenet-encoder {args.imagenet_encoder}: file not found")
 
 
+def _remove_if_no_checkpoint(out_dir: Path, created: bool) -> None:
+    """A run that failed before its first checkpoint leaves no folder behind (only one it created
+    itself: a folder that existed before is never removed)."""
+    import shutil
+
+    if created and out_dir.is_dir() and not any(out_dir.glob("*.ckpt")):
+        shutil.rmtree(out_dir, ignore_errors=True)
+
+
 def run(args: argparse.Namespace) -> int:
     overrides_from_args(args)  # option errors (sizes, --set, --rerun) first, before anything heavy
     if not args.print_config:  # printing a config needs none of its files
@@ -225,20 +234,37 @@ def run(args: argparse.Namespace) -> int:
         print(yaml.safe_dump(config_to_dict(cfg), sort_keys=False), end="")
         return 0
 
+    if cfg.needs_pseudo_depth and not cfg.data.pseudo_depth.teacher:
+        from scvo.cli import CliError
+
+        raise CliError(f"--mode {cfg.loss.mode} needs pseudo-depth: name a teacher with --pseudo-depth SPEC "
+                       "(synthetic | folder:PATH | torchscript:FILE | onnx:FILE, see scvo pseudo-depth), or "
+                       "use --mode v1 (no teacher)")
+
     from training.distributed import shutdown_distributed
     from training.trainer import EXIT_DIVERGED, NonFiniteLossError, Trainer
 
+    out_dir = Path(cfg.out_dir)
+    created = not out_dir.exists()
     try:
         trainer = Trainer(cfg, resume=resume)
         result = trainer.fit()
     except NonFiniteLossError as exc:
         print(f"scvo: error: {exc}", file=sys.stderr)
         return EXIT_DIVERGED
+    except BaseException:
+        _remove_if_no_checkpoint(out_dir, created)
+        raise
     finally:
         shutdown_distributed()
     if trainer.is_main:
-        best = (f"; best validation {result.best_value:.4g} at iteration {result.best_iteration} -> "
-                f"{result.out_dir / 'best.ckpt'}" if result.best_value is not None else "")
+        if result.best_value is not None:
+            best = (f"; best validation {result.best_value:.4g} at iteration {result.best_iteration} -> "
+                    f"{result.out_dir / 'best.ckpt'}")
+        elif cfg.data.val_split == "none":
+            best = "; no best.ckpt (no validation split: --val-split range gives one); use last.ckpt"
+        else:
+            best = ""
         print(f"trained {cfg.loss.mode} to iteration {result.iterations} in {result.wall_s:.1f} s: "
               f"{result.out_dir / 'last.ckpt'}{best}")
     return 0
