@@ -41,8 +41,6 @@ def run(args: argparse.Namespace) -> int:
 
     if args.format == "ckpt":
         return _export_ckpt(args)
-    if args.format == "ckpt":
-        return _export_ckpt(args)
     # refuse existing files before the checkpoint is loaded
     for path in output_paths(args.out, args.format):
         if path.exists() and not args.overwrite and not path.is_dir():
@@ -58,22 +56,6 @@ def run(args: argparse.Namespace) -> int:
     if result.max_abs_diff:
         diffs = ", ".join(f"{k} {v:.2g}" for k, v in result.max_abs_diff.items())
         print(f"verified against PyTorch (max |diff|: {diffs})")
-    return 0
-
-
-def _export_ckpt(args: argparse.Namespace) -> int:
-    """--format ckpt (added by H6 for issue 10): the inference checkpoint of CKPT, loadable everywhere a checkpoint is."""
-    from pathlib import Path
-
-    from depth.checkpoint import export_inference_checkpoint
-
-    out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        from scvo.cli import CliError
-
-        raise CliError(f"{out}: exists; pass --overwrite to replace it")
-    export_inference_checkpoint(args.checkpoint, out, encoding=args.weights)
-    print(f"inference checkpoint ({args.weights} weights): {out} ({out.stat().st_size / 2**20:.1f} MiB)")
     return 0
 
 
