@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import vo  # noqa: F401  (sets OMP_WAIT_POLICY before torch/open3d load)
-from depth.config import apply_overrides, load_config
+from scvo_base.config import apply_overrides, load_config
 from sequences import open_sequence, read_tum_trajectory
 from sequences.evaluation import evaluate_trajectory
 from sequences.frame import Frame
