@@ -98,7 +98,10 @@ def bench_kernel(ref, fr, cfg, repeat: int) -> None:
     import torch
 
     level, stack = ref.levels[0], fr.stacks[0]
-    T = invert_se3(np.eye(4))
+    # a small motion, so sample positions are not exact pixel centres (where float rounding of the
+    # two projections decides which 2x2 block is read)
+    c, s_ = np.cos(np.radians(0.3)), np.sin(np.radians(0.3))
+    T = np.array([[c, 0, s_, 0.005], [0, 1, 0, -0.003], [-s_, 0, c, 0.004], [0, 0, 0, 1.0]])
     ab = (1.0, 0.0)
     tl = {
         "X": torch.from_numpy(level.points),
@@ -113,9 +116,12 @@ def bench_kernel(ref, fr, cfg, repeat: int) -> None:
     Tt = torch.from_numpy(T.astype(np.float32))
     res = evaluate_residuals(level, stack, T, ab, cfg)
     th = _torch_residuals(tl, Tt, ab)
-    m = res.m_geo  # rows of points without a geometric residual carry no meaning
-    for name, a, b in zip(("r_photo", "J_photo", "r_geo", "J_geo"), (res.r_photo, res.J_photo, res.r_geo, res.J_geo[m]),
-                          (th[0], th[1], th[2], th[3][torch.from_numpy(m)])):
+    q = level.points @ (level.K @ T[:3, :3]).T + level.K @ T[:3, 3]
+    u, v = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
+    clear = (np.abs(u - np.rint(u)) > 1e-3) & (np.abs(v - np.rint(v)) > 1e-3)  # no block ambiguity
+    m = res.m_geo & clear  # rows of points without a geometric residual carry no meaning
+    for name, a, b in zip(("r_photo", "J_photo", "r_geo", "J_geo"), (res.r_photo, res.J_photo, res.r_geo[clear], res.J_geo[m]),
+                          (th[0], th[1], th[2][torch.from_numpy(clear)], th[3][torch.from_numpy(m)])):
         np.testing.assert_allclose(a, b.numpy(), rtol=1e-3, atol=2e-3, err_msg=name)  # grid_sample rounding
     t_np = _median_ms(lambda: evaluate_residuals(level, stack, T, ab, cfg), 5 * repeat)
     t_th = _median_ms(lambda: _torch_residuals(tl, Tt, ab), 5 * repeat)

@@ -3,8 +3,9 @@ at 320x256 (sensor depth registered to RGB), as ratios measured in the same run.
 
 Prints, on the same frames at the same size, in alternating rounds (medians over rounds):
 - scvo's full loop per frame: tracking, moving-object masks, pose graph (covisibility, loops) and
-  live TSDF fusion of keyframes, no rerun logging; frame reading (a prefetch thread, the same for
-  any method) is left out; the stage breakdown of the median round;
+  live TSDF fusion of keyframes, no rerun logging; frames are read in the loop (``read_threads`` 0,
+  ``--read-threads`` to change) and the reading time is left out, as it is for Open3D; the stage
+  breakdown of the median round;
 - Open3D's tensor RGB-D odometry alone (hybrid, 3 scales, the iteration counts and loss gates of
   ``vo.align.Open3DOdometryConfig``), frame to frame from an identity guess, chained: the time of
   building the current RGBD image and the odometry call;
@@ -67,15 +68,18 @@ def pingpong_copy(src: Path, n: int, parent: Path) -> Path:
     return dst
 
 
-def run_scvo(seq, out: Path) -> dict:
-    """scvo's full loop (live fusion on, rerun off) on ``seq``: per-frame ms without reading, stages, ATE."""
+def run_scvo(seq, out: Path, read_threads: int | None = None) -> dict:
+    """scvo's full loop (live fusion on, rerun off) on ``seq``: per-frame ms without reading, stages, ATE
+    (``read_threads`` None: the configuration's default)."""
     from depth.config import apply_overrides
     from vo.config import VOConfig
     from vo.pipeline import run_vo
 
     cfg = apply_overrides(VOConfig(depth="sensor", fusion=True), {"output.live_fusion": "on"})
+    if read_threads is not None:
+        cfg = apply_overrides(cfg, {"read_threads": read_threads})
     t = time.perf_counter()
-    m = run_vo(seq, cfg, out, progress=False, rerun=("off", None)).metrics
+    m = run_vo(seq, cfg, out, progress=False, rerun=("off", None), overwrite=True).metrics
     m["wall_total_s"] = time.perf_counter() - t
     n = m["frames"]
     per = dict(m["timings_ms"])
@@ -101,7 +105,7 @@ def run_open3d(seq) -> dict:
     params = odo.OdometryLossParams(c.depth_outlier_trunc, c.depth_huber_delta, c.intensity_huber_delta)
     init = o3d.core.Tensor(np.eye(4))
     T, prev, spent, failed = [np.eye(4)], None, 0.0, 0
-    for f in seq.prefetch():
+    for f in seq:  # read in the loop, outside the timed part (as scvo with read_threads 0)
         t = time.perf_counter()
         cur = _rgbd(o3d, f.image, clean_depth(f.depth, c.depth_max))
         if prev is not None:
@@ -117,7 +121,7 @@ def run_open3d(seq) -> dict:
     return {"ms_per_frame": 1e3 * spent / len(T), "ate_m": ev.ate.rmse, "failed": failed, "frames": len(T)}
 
 
-def bench_speed(frames: int, rounds: int) -> None:
+def bench_speed(frames: int, rounds: int, read_threads: int) -> None:
     import open3d as o3d
     import torch
 
@@ -125,7 +129,8 @@ def bench_speed(frames: int, rounds: int) -> None:
 
     seq = open_sequence(SEVEN, size=SIZE, end=frames)
     print(f"7-Scenes {SEVEN.name}: {len(seq)} frames at {SIZE[0]}x{SIZE[1]}, sensor depth; {os.cpu_count()} CPUs, "
-          f"torch threads {torch.get_num_threads()}, Open3D {o3d.__version__}; {rounds} alternating rounds")
+          f"torch threads {torch.get_num_threads()}, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, "
+          f"Open3D {o3d.__version__}; {rounds} alternating rounds; scvo read_threads {read_threads}")
     scvo, o3d_runs = [], []
     with tempfile.TemporaryDirectory() as d:
         for k in range(rounds):
@@ -133,7 +138,7 @@ def bench_speed(frames: int, rounds: int) -> None:
             for who in order:
                 load = os.getloadavg()[0]
                 if who == "scvo":
-                    m = run_scvo(seq, Path(d) / f"scvo{k}")
+                    m = run_scvo(seq, Path(d) / f"scvo{k}", read_threads)
                     m["load"] = load
                     scvo.append(m)
                     print(f"  round {k + 1} scvo full loop   {m['bench_ms_per_frame']:7.1f} ms/frame  ATE "
@@ -186,6 +191,9 @@ def main() -> int:
     p.add_argument("--frames", type=int, default=500)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--only", default="speed,memory")
+    p.add_argument("--read-threads", type=int, default=0,
+                   help="scvo's VOConfig.read_threads in the speed rounds (0: frames read in the loop, as Open3D's "
+                        "are; a reading thread competes for the GIL and the cores with the loop)")
     p.add_argument("--child", type=int, help=argparse.SUPPRESS)
     p.add_argument("--child-seq", help=argparse.SUPPRESS)
     p.add_argument("--child-out", help=argparse.SUPPRESS)
@@ -198,7 +206,7 @@ def main() -> int:
         return 0
     parts = args.only.split(",")
     if "speed" in parts:
-        bench_speed(args.frames, args.rounds)
+        bench_speed(args.frames, args.rounds, args.read_threads)
     if "memory" in parts:
         bench_memory()
     return 0

@@ -96,7 +96,10 @@ class AlignConfig:
     min_level_points: int = 30  # residuals a level needs to be solved (a coarser one is skipped below it)
     step_tol_translation: float = 1e-4  # depth units; a level stops when a step is smaller
     step_tol_rotation: float = 1e-4  # rad
-    coarse_step_tol_factor: float = 1.0  # level l stops at the tolerances x factor^l (its pixels are 2^l wider)
+    # level l stops at the tolerances x factor^l: coarse levels only need to hand over a basin (7-Scenes
+    # excerpt, 500 frames, graph + loops: 4.0 -> ATE 2.92 cm and 40 % fewer residual evaluations than
+    # 1.0 -> 2.96 cm; 2.0 -> 2.96 cm; in-sample)
+    coarse_step_tol_factor: float = 4.0
     information_scale: float = 1.0  # multiplies the Gauss-Newton information (pixels are correlated)
     # tracking-loss detection
     min_valid_points: int = 150  # valid residual points at the finest level
