@@ -125,21 +125,7 @@ def save_checkpoint(
     for key in ("model_config", "training_config", "metadata", "extra"):
         _check_plain(payload[key], key)
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except (OSError, RuntimeError) as exc:
-        # a full disk shows as OSError(ENOSPC) or as torch's zip writer failing (RuntimeError)
-        raise CheckpointWriteError(path, exc) from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return _write_atomically(payload, path)
 
 
 class CheckpointWriteError(OSError):

@@ -7,7 +7,34 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import shutil
+import subprocess
+
 import pytest
+
+
+@pytest.fixture
+def tmpfs(tmp_path):
+    """``with tmpfs("400m") as folder:`` a small tmpfs mounted for the test (a full disk on demand);
+    skips where that is not allowed (not root, no mount, a container that refuses it)."""
+
+    @contextlib.contextmanager
+    def mount(size: str):
+        mnt = tmp_path / f"tmpfs-{size}"
+        mnt.mkdir()
+        if not shutil.which("mount") or os.geteuid() != 0:
+            pytest.skip("needs root to mount a small tmpfs")
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mnt)], capture_output=True)
+        if r.returncode != 0:
+            pytest.skip(f"cannot mount a small tmpfs here: {r.stderr.decode().strip() or r.returncode}")
+        try:
+            yield mnt
+        finally:
+            subprocess.run(["umount", str(mnt)], capture_output=True)
+
+    return mount
 
 
 @pytest.fixture(scope="session")

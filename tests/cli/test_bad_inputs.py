@@ -9,7 +9,6 @@ are derived from them by rewriting list files and re-encoding images (cheap).
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys
@@ -283,36 +282,22 @@ def test_failing_pseudo_depth_writes_nothing_into_the_input(case, audit_seq, tmp
     assert not (tmp_path / "user").exists()  # nor a half cache in the user's cache folder
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 400 MB tmpfs: room for one training last.ckpt (322 MB at 64x64 with Adam state), not two."""
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
-    if not shutil.which("mount") or os.geteuid() != 0:
-        pytest.skip("needs root to mount a small tmpfs")
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=400m", "tmpfs", str(mnt)], capture_output=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
-    try:
-        yield mnt
-    finally:
-        subprocess.run(["umount", str(mnt)], capture_output=True)
-
-
-def test_disk_full_while_writing_last_ckpt(small_disk, audit_seq, audit_root, capfd):
+def test_disk_full_while_writing_last_ckpt(tmpfs, audit_seq, audit_root, capfd):
+    """A 400 MB disk: room for one training last.ckpt (322 MB at 64x64 with Adam state), not two."""
     from depth.checkpoint import load_checkpoint
 
-    out = small_disk / "run"
-    rc, _, err = _call(capfd, [
-        "train", "--data", audit_seq, "--out", out, "--mode", "v1", "--iterations", "3", "--checkpoint-every", "1",
-        "--size", "64x64", "--batch-size", "2", "--workers", "0", "--device", "cpu", "--threads", "1",
-        "--val-split", "none", "--cache-dir", audit_root / "frames", "--set", "data.static_filter.measure=none",
-        "--set", "optim.val_every=0", "--set", "optim.keep_last=0", "--quiet"])
-    line = _one_line_error(rc, err, "last.ckpt: could not write the checkpoint")
-    assert "the previous last.ckpt is unchanged" in line
-    # the previous checkpoint survived, whole, and no temporary file is left
-    assert load_checkpoint(out / "last.ckpt", build=False).extra["iteration"] == 1
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+    with tmpfs("400m") as disk:
+        out = disk / "run"
+        rc, _, err = _call(capfd, [
+            "train", "--data", audit_seq, "--out", out, "--mode", "v1", "--iterations", "3", "--checkpoint-every", "1",
+            "--size", "64x64", "--batch-size", "2", "--workers", "0", "--device", "cpu", "--threads", "1",
+            "--val-split", "none", "--cache-dir", audit_root / "frames", "--set", "data.static_filter.measure=none",
+            "--set", "optim.val_every=0", "--set", "optim.keep_last=0", "--quiet"])
+        line = _one_line_error(rc, err, "last.ckpt: could not write the checkpoint")
+        assert "the previous last.ckpt is unchanged" in line
+        # the previous checkpoint survived, whole, and no temporary file is left
+        assert load_checkpoint(out / "last.ckpt", build=False).extra["iteration"] == 1
+        assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
 
 # --- help text and speed -----------------------------------------------------------------------
