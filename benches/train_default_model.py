@@ -9,9 +9,11 @@ SC-Depth V1 (self-supervised; no teacher model exists here) DepthNet + PoseNet (
 Then the weights are stored as a compact inference checkpoint (int8 per-channel by default: the
 ResNet-18 pair is 26.8 M parameters, 54 MB in float16, 27 MB in int8; the size budget is 30 MB).
 
-What shipped (measured on the 2-core CI VM, shared with other jobs; see the README):
-    OMP_WAIT_POLICY=PASSIVE .venv/bin/python benches/train_default_model.py --work /work/runs/h6 \\
-        --minutes 60 --threads 1
+What shipped was made in two stages on the 2-core CI VM (shared with ~7 other jobs: 10-17 s per
+iteration, so only a few hundred iterations fitted in an hour):
+    python benches/train_default_model.py --work W --threads 1 --iterations 100            # batch 4, lr 1e-4
+    python benches/train_default_model.py --work W --threads 1 --run default_b --minutes 25 \\
+        --batch-size 2 --lr 2e-4 --init W/default/last.ckpt --install                      # batch 2, lr 2e-4
 On a GPU the same recipe trains far longer and bigger, e.g.
     .venv/bin/python benches/train_default_model.py --work runs/default --device cuda --size 320x256 \\
         --iterations 100000 --synth 40 --frames 300 --install
@@ -73,7 +75,7 @@ def train_config(args, synth: list[Path]):
         {"path": str(SHARED / "davis_lady_running" / "lady-running.mp4"), "options": {"fov_deg": 60.0}},
     ]
     return resolve_config(overrides={
-        "out_dir": str(args.work / "default"),
+        "out_dir": str(args.work / args.run),
         "size": args.size,
         "loss.mode": "v1",
         "data.sequences": sequences,
@@ -83,6 +85,8 @@ def train_config(args, synth: list[Path]):
         "data.cache_dir": str(args.work / "cache"),
         "optim.iterations": args.iterations,
         "optim.batch_size": args.batch_size,
+        "optim.lr": args.lr,
+        "init.checkpoint": str(args.init) if args.init else "",
         "optim.threads": args.threads,
         "optim.device": args.device,
         "optim.val_every": 0,
@@ -103,6 +107,9 @@ def main() -> int:
     ap.add_argument("--iterations", type=int, default=100_000, help="iteration cap (default 100000)")
     ap.add_argument("--minutes", type=float, default=None, help="training-time budget (default: none)")
     ap.add_argument("--batch-size", type=int, default=4)
+    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights (a second stage)")
+    ap.add_argument("--run", default="default", help="run folder name inside --work (default 'default')")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--device", default="auto")

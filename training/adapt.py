@@ -48,7 +48,6 @@ class AdaptConfig:
     workers: int = 1  # data-loader worker processes
     seed: int = 0
     checkpoint_every: int = 25  # iterations between last.ckpt writes (what an interruption can lose)
-    encoding: Literal["float16", "int8"] = "float16"  # model.ckpt weights
     sequence_options: dict[str, Any] = field(default_factory=dict)  # for sequences.open_sequence (K, fps, ...)
     train_set: dict[str, Any] = field(default_factory=dict)  # dotted TrainConfig keys set last (scvo adapt --set)
 
@@ -140,8 +139,8 @@ def adapt(sequence: str | Path, out_dir: str | Path, cfg: AdaptConfig | None = N
           progress: bool = True) -> AdaptResult:
     """Adapt a model to ``sequence`` in ``out_dir`` (see the module docstring); resumes an earlier
     adaptation in ``out_dir``. Returns where the model is and what was trained."""
-    from depth.checkpoint import INFERENCE_NAME, load_checkpoint, save_inference_checkpoint
-    from depth.config import config_to_dict, load_config, save_config
+    from depth.checkpoint import INFERENCE_NAME, load_checkpoint
+    from depth.config import load_config, save_config
     from training.checkpointing import LAST
     from training.distributed import shutdown_distributed
     from training.trainer import Trainer
@@ -156,7 +155,7 @@ def adapt(sequence: str | Path, out_dir: str | Path, cfg: AdaptConfig | None = N
         saved_file = out_dir / ADAPT_CONFIG_NAME
         if saved_file.exists():
             saved = load_config(AdaptConfig, saved_file)
-            ignore = ("minutes", "threads", "device", "workers", "checkpoint_every", "encoding")
+            ignore = ("minutes", "threads", "device", "workers", "checkpoint_every")
             diff = [f.name for f in dataclasses.fields(AdaptConfig) if f.name not in ignore
                     and getattr(saved, f.name) != getattr(cfg, f.name)]
             if diff:
@@ -187,7 +186,9 @@ def adapt(sequence: str | Path, out_dir: str | Path, cfg: AdaptConfig | None = N
         trainer = Trainer(tcfg, resume=resumed)
         if not resumed:
             save_config(cfg, out_dir / ADAPT_CONFIG_NAME)
-        result = trainer.fit(time_budget_s=cfg.minutes * 60)
+        trainer.inference_metadata = {"adapted_to": str(sequence), "warm_start": tcfg.init.checkpoint,
+                                      "size": [tcfg.data.width, tcfg.data.height]}
+        result = trainer.fit(time_budget_s=cfg.minutes * 60)  # writes OUT/model.ckpt at the end
     except BaseException as exc:
         if created and out_dir.exists() and not (out_dir / LAST).exists():
             import shutil
@@ -199,15 +200,5 @@ def adapt(sequence: str | Path, out_dir: str | Path, cfg: AdaptConfig | None = N
         raise
     finally:
         shutdown_distributed()
-    meta = {
-        "adapted_to": str(sequence),
-        "warm_start": tcfg.init.checkpoint,
-        "mode": tcfg.loss.mode,
-        "iteration": result.iterations,
-        "train_s": round(result.wall_s, 1),
-        "size": [tcfg.data.width, tcfg.data.height],
-    }
-    save_inference_checkpoint(model_path, trainer.depth_net, trainer.pose_net, encoding=cfg.encoding,
-                              training_config=config_to_dict(tcfg), metadata=meta)
     return AdaptResult(out_dir, model_path, result.iterations, result.wall_s, time.perf_counter() - t0, resumed,
                        False, tcfg.init.checkpoint, tcfg.loss.mode, result.history)

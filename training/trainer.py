@@ -174,6 +174,7 @@ class Trainer:
 
         self.iteration = 0
         self.elapsed_s = 0.0
+        self.inference_metadata: dict = {}  # added to OUT/model.ckpt's metadata (write_inference)
         self.best_value: float | None = None
         self.best_iteration: int | None = None
         self.skipped_steps = 0
@@ -553,11 +554,22 @@ class Trainer:
                 self.csv.close()
             if self.rerun is not None:
                 self.rerun.close()
+        if self.is_main and self.last_checkpoint is not None:
+            self.write_inference()
         result.iterations = self.iteration
         result.best_value, result.best_iteration = self.best_value, self.best_iteration
         result.wall_s = self.elapsed_s
         result.skipped_steps = self.skipped_steps
         return result
+
+    def write_inference(self) -> Path:
+        """OUT/model.ckpt: the current weights only, float16 (a sixth of last.ckpt, no optimiser):
+        what ``scvo run --checkpoint`` and ``DepthPredictor`` need. Written at the end of ``fit``."""
+        from depth.checkpoint import INFERENCE_NAME, save_inference_checkpoint
+
+        meta = {**self._metadata(), "train_s": round(self.elapsed_s, 1), **self.inference_metadata}
+        return save_inference_checkpoint(self.out_dir / INFERENCE_NAME, self.depth_net, self.pose_net,
+                                         training_config=config_to_dict(self.cfg), metadata=meta)
 
     def _log_window(self, window: list[dict], epoch: int, seconds: float) -> None:
         if not self.is_main or not window:
