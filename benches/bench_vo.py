@@ -71,7 +71,7 @@ def pingpong_copy(src: Path, n: int, parent: Path) -> Path:
 def run_scvo(seq, out: Path, read_threads: int | None = None) -> dict:
     """scvo's full loop (live fusion on, rerun off) on ``seq``: per-frame ms without reading, stages, ATE
     (``read_threads`` None: the configuration's default)."""
-    from depth.config import apply_overrides
+    from scvo_base.config import apply_overrides
     from vo.config import VOConfig
     from vo.pipeline import run_vo
 

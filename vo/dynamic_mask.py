@@ -68,9 +68,21 @@ class DynamicMaskConfig:
 class DynamicMasks:
     cur: np.ndarray  # (H, W) bool, movers in the current frame
     kf: np.ndarray  # (H, W) bool, movers in the keyframe
-    # signed D_diff (computed at 1/2^halvings resolution, nearest-upsampled), NaN where not comparable
-    ddiff_cur: np.ndarray  # (H, W) float32, current frame
-    ddiff_kf: np.ndarray  # (H, W) float32, keyframe
+    # signed D_diff at the resolution it was computed (1/2^halvings), NaN where not comparable;
+    # ``ddiff_cur`` / ``ddiff_kf`` give it nearest-upsampled to (H, W) (on demand: rarely needed)
+    ddiff_cur_reduced: np.ndarray
+    ddiff_kf_reduced: np.ndarray
+    scale: int = 1
+
+    @property
+    def ddiff_cur(self) -> np.ndarray:
+        """(H, W) float32 signed D_diff of the current frame."""
+        return _upsample(self.ddiff_cur_reduced, self.cur.shape, self.scale)
+
+    @property
+    def ddiff_kf(self) -> np.ndarray:
+        """(H, W) float32 signed D_diff of the keyframe."""
+        return _upsample(self.ddiff_kf_reduced, self.kf.shape, self.scale)
 
 
 def _depth(depth, cfg: DynamicMaskConfig, where: str) -> np.ndarray:
@@ -225,7 +237,6 @@ def dynamic_mask(
         raw_kf = ddiff_kf > cfg.ddiff_threshold
     mask_cur = _upsample(clean_mask(raw_cur, cfg, scale), shape, scale)
     mask_kf = _upsample(clean_mask(raw_kf, cfg, scale), shape, scale)
-    ddiff_cur, ddiff_kf = _upsample(ddiff_cur, shape, scale), _upsample(ddiff_kf, shape, scale)
     if outlier_mask_kf is not None:
         if inlier_mask_kf is None:
             raise ValueError("dynamic_mask: outlier_mask_kf needs inlier_mask_kf too (the outlier fraction)")
@@ -238,4 +249,4 @@ def dynamic_mask(
         if regions.any():
             mask_kf |= regions
             mask_cur |= warp_mask(regions, d_kf, T_cur_kf, K)
-    return DynamicMasks(cur=mask_cur, kf=mask_kf, ddiff_cur=ddiff_cur, ddiff_kf=ddiff_kf)
+    return DynamicMasks(cur=mask_cur, kf=mask_kf, ddiff_cur_reduced=ddiff_cur, ddiff_kf_reduced=ddiff_kf, scale=scale)

@@ -338,7 +338,7 @@ def test_bad_inputs_and_configs_are_clear_errors(pair):
 
 
 def test_config_round_trips_through_the_project_helpers(tmp_path):
-    from depth.config import load_config, save_config
+    from scvo_base.config import load_config, save_config
 
     cfg = dataclasses.replace(direct.AlignConfig(), robust_loss="tukey", iterations=(3, 3, 3, 3))
     save_config(cfg, tmp_path / "align.yaml")

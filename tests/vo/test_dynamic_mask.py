@@ -136,3 +136,15 @@ def test_errors_name_the_problem():
         dynamic_mask(d, np.eye(4), K, d, outlier_mask_kf=np.zeros_like(d, bool))
     with pytest.raises(ValueError, match="ddiff_threshold"):
         DynamicMaskConfig(ddiff_threshold=1.5)
+
+
+def test_signed_differences_are_kept_reduced_and_upsampled_on_demand(mover_pair):
+    kf, cur = mover_pair
+    m = dynamic_mask(kf.depth, invert_se3(T_KF_CUR), K, cur.depth)
+    h, w = kf.depth.shape
+    assert m.scale == 2 and m.ddiff_cur_reduced.shape == (h // 2, w // 2)
+    up = m.ddiff_cur
+    assert up.shape == (h, w) and up.dtype == np.float32
+    np.testing.assert_array_equal(up[: h // 2 * 2 : 2, : w // 2 * 2 : 2], m.ddiff_cur_reduced)
+    # the mover is nearer than the keyframe saw there: positive signed D_diff on the current mask
+    assert np.nanmedian(m.ddiff_cur[m.cur]) > 0.05 and m.ddiff_kf.shape == (h, w)

@@ -371,9 +371,10 @@ def evaluate_residuals(
     corners, wts, inside = bilinear_gather(stack, u, v)
     valid = inside & front
     if exclude is not None:
-        ui = np.clip(np.rint(u), 0, exclude.shape[1] - 1).astype(np.int32)
-        vi = np.clip(np.rint(v), 0, exclude.shape[0] - 1).astype(np.int32)
-        valid &= ~exclude[vi, ui]
+        eh, ew = exclude.shape
+        ui = np.clip(np.rint(u), 0, ew - 1).astype(np.int32)
+        vi = np.clip(np.rint(v), 0, eh - 1).astype(np.int32)
+        valid &= ~np.take(exclude.reshape(-1), vi * ew + ui)
     vals = np.einsum("nkc,nk->nc", corners, wts)
     a, b = brightness
     m = np.zeros(2 * n, bool)
