@@ -112,6 +112,22 @@ def check_output_file(text: str, option: str) -> Path:
     return path
 
 
+def check_output_folder(text: str, option: str) -> Path:
+    """A folder a command will write into: it, or its nearest existing parent, must be a writable
+    folder (checked before the work)."""
+    import os
+
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise OptionError(f"{option} {text}: exists and is not a folder")
+    parent = path
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK) or _is_pseudo_fs(parent):
+        raise OptionError(f"{option} {text}: cannot write there ({parent} is not a writable folder)")
+    return path
+
+
 def _is_pseudo_fs(path: Path) -> bool:
     # /proc and /sys pass os.access for root but refuse new files
     resolved = path.resolve()

@@ -88,11 +88,13 @@ def config_from_args(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from scvo.cli._common import check_device, require_sequence_path
+    from scvo.cli._common import check_device, check_output_folder, require_sequence_path
 
     for path in args.sequences:  # before the (slow) imports
         require_sequence_path(path)
     check_device(args.device)
+    if args.cache_dir:
+        check_output_folder(args.cache_dir, "--cache-dir")
     from sequences import open_sequence
     from training.pseudo_depth import cache_for, compute_pseudo_depth, make_teacher
 

@@ -166,6 +166,9 @@ CASES = [
     pytest.param(["export", "{ckpt}", "/proc/m.onnx"], "/proc/m.onnx: cannot write there", id="export-proc"),
     pytest.param(["eval-depth", "{ckpt}", "{seq}", "--output", "/proc/m.json"], "/proc/m.json: cannot write there",
                  id="eval-depth-output-proc"),
+    pytest.param(["pseudo-depth", "{seq}", "--teacher", "synthetic", "--cache-dir", "/proc/x", "--quiet"],
+                 "--cache-dir /proc/x: cannot write there", id="pseudo-depth-cache-proc"),
+    pytest.param(["eval", "{gt}", "{gt}", "--plot", "/proc/x.png"], "--plot /proc/x.png: cannot write there", id="eval-plot-proc"),
     # silently accepted -> refused
     pytest.param(["eval-depth", "{ckpt}", "{depth6}", "--quiet"], "only 6 of the 40 images in rgb.txt have a depth map",
                  id="depth-txt-6-of-40"),
@@ -326,6 +329,7 @@ def test_help_defaults_are_the_dataclass_defaults():
     library's. Table: command -> option -> the default's value in the dataclass."""
     from sequences.synth import SynthConfig
     from training.config import TrainConfig
+    from training.depth_metrics import MIN_DEPTH
     from training.pseudo_depth import PseudoDepthConfig
 
     from scvo.cli import demo
@@ -343,6 +347,7 @@ def test_help_defaults_are_the_dataclass_defaults():
                   "--fps": s.fps},
         "demo": {"--frames": demo.DEMO_FRAMES, "--size": f"{s.width}x{s.height}", "--movers": s.movers, "--seed": s.seed},
         "pseudo-depth": {"--device": PseudoDepthConfig().device},
+        "eval-depth": {"--min-depth": MIN_DEPTH},
     }
     import re
 

@@ -272,7 +272,7 @@ def _start(cache: PseudoDepthCache, manifest: dict, overwrite: bool) -> None:
         if overwrite:
             cache.clear()
         cache.write_manifest(manifest)
-    except PermissionError:
-        raise PermissionError(
-            f"cannot write pseudo-depth to {cache.directory} (permission denied); use --cache-dir DIR"
+    except OSError as exc:
+        raise OSError(
+            exc.errno, f"cannot write pseudo-depth to {cache.directory} ({exc.strerror or exc}); use --cache-dir DIR"
         ) from None
