@@ -65,7 +65,9 @@ from vo.geometry import backproject_pixels
 class AlignConfig:
     # pyramid and selection
     levels: int = 4  # 320x256 -> 40x32 at the coarsest level
-    iterations: tuple[int, ...] = (4, 4, 6, 10)  # LM iterations per level, finest level first
+    # LM iterations per level, finest level first (7-Scenes excerpt, graph + loops, in-sample: (3, 4, 6, 10)
+    # 2.92 cm, as (4, 4, 6, 10); (4, 3, 4, 6) 2.99 cm)
+    iterations: tuple[int, ...] = (3, 4, 6, 10)
     num_points: int = 2500  # selected keyframe points at the finest level (block-wise gradient maxima)
     coarse_points_factor: float = 1.0  # level l selects num_points * factor^l points (coarse levels only guide)
     grad_threshold: float = 0.01  # |grad I| per pixel (I in [0, 1]) below which a point is geometric-only
