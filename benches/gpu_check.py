@@ -1,0 +1,142 @@
+"""CUDA figures for benches/gpu_check.sh (run that; this file is its Python part).
+
+    .venv/bin/python benches/gpu_check.py train --size 320x256 --batch 4 --steps 20   # it/s, AMP and fp32
+    .venv/bin/python benches/gpu_check.py infer --size 320x256                          # ms per frame
+    .venv/bin/python benches/gpu_check.py ddp-rate RUN_DIR                              # it/s from metrics.csv
+
+Each prints one JSON line. Without CUDA it prints {"skipped": "..."} and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def _synth(tmp: Path, w: int, h: int) -> Path:
+    from sequences.synth import SynthConfig, generate_sequence
+
+    seq = tmp / "synth"
+    if not seq.exists():
+        generate_sequence(seq, SynthConfig(frames=40, width=int(w * 1.25), height=int(h * 1.25), movers=2, seed=0),
+                          progress=False)
+    return seq
+
+
+def train_rate(args) -> dict:
+    import torch
+
+    from training.config import resolve_config
+    from training.trainer import Trainer
+
+    w, h = args.size
+    out = {"size": f"{w}x{h}", "batch": args.batch, "gpu": torch.cuda.get_device_name(0)}
+    with tempfile.TemporaryDirectory(prefix="gpu_check_") as tmp:
+        tmp = Path(tmp)
+        seq = _synth(tmp, w, h)
+        for amp in (True, False):
+            cfg = resolve_config(overrides={
+                "out_dir": str(tmp / f"run_{amp}"), "data.sequences": [str(seq)], "size": (w, h),
+                "data.cache_dir": str(tmp / "cache"), "data.num_workers": 4, "data.static_filter.measure": "none",
+                "data.val_split": "none", "data.pseudo_depth.teacher": "synthetic",
+                "data.pseudo_depth.compute_missing": True, "loss.mode": "v3", "optim.batch_size": args.batch,
+                "optim.iterations": 10**6, "optim.device": "cuda", "optim.amp": amp, "optim.val_every": 0,
+                "log.progress": False,
+            })
+            trainer = Trainer(cfg)
+            batches = []
+            for b in trainer.train_loader:  # preload: this row times the step, not the loader
+                batches.append(b)
+                if len(batches) >= 4:
+                    break
+            times = []
+            for k in range(args.warmup + args.steps):
+                torch.cuda.synchronize()
+                t0 = time.perf_counter()
+                trainer._step(batches[k % len(batches)], 0)
+                trainer.iteration += 1
+                torch.cuda.synchronize()
+                if k >= args.warmup:
+                    times.append(time.perf_counter() - t0)
+            key = "amp_fp16" if amp else "fp32"
+            out[f"{key}_it_per_s"] = 1.0 / statistics.median(times)
+            out[f"{key}_skipped_steps"] = trainer.skipped_steps
+            out[f"{key}_peak_mem_gib"] = torch.cuda.max_memory_allocated() / 2**30
+            torch.cuda.reset_peak_memory_stats()
+    return out
+
+
+def infer_ms(args) -> dict:
+    import numpy as np
+    import torch
+
+    from depth import DepthNet, DepthPredictor, ModelConfig, PoseNet
+
+    w, h = args.size
+    cfg = ModelConfig(width=w, height=h)
+    torch.manual_seed(0)
+    nets = (DepthNet(cfg), PoseNet(cfg))
+    frames = np.random.default_rng(0).integers(0, 256, (2, h, w, 3), dtype=np.uint8)
+    out = {"size": f"{w}x{h}", "gpu": torch.cuda.get_device_name(0)}
+    ref = None
+    for precision in ("float32", "float16", "bfloat16"):
+        pred = DepthPredictor(nets, device="cuda", precision=precision)
+        times = []
+        for k in range(args.warmup + args.runs):
+            torch.cuda.synchronize()
+            t0 = time.perf_counter()
+            depth, _ = pred.predict_depth(frames[:1])
+            pred.predict_poses(frames[1:], frames[:1])
+            torch.cuda.synchronize()
+            if k >= args.warmup:
+                times.append(time.perf_counter() - t0)
+        out[f"{precision}_ms_per_frame"] = 1000 * statistics.median(times)
+        if ref is None:
+            ref = depth
+        else:  # depth agreement with float32 (relative, mean over pixels)
+            out[f"{precision}_mean_rel_depth_diff"] = float(np.mean(np.abs(depth - ref) / ref))
+    return out
+
+
+def ddp_rate(args) -> dict:
+    rows = [r for r in csv.DictReader(open(Path(args.run) / "metrics.csv")) if r.get("split") == "train"]
+    rates = [float(r["it_per_s"]) for r in rows[1:]] or [float(r["it_per_s"]) for r in rows]
+    return {"ddp_it_per_s_per_rank": statistics.median(rates), "rows": len(rows)}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("what", choices=("train", "infer", "ddp-rate"))
+    p.add_argument("run", nargs="?", help="ddp-rate: the run folder")
+    p.add_argument("--size", default="320x256")
+    p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--steps", type=int, default=20)
+    p.add_argument("--runs", type=int, default=50)
+    p.add_argument("--warmup", type=int, default=5)
+    args = p.parse_args()
+    if args.what == "ddp-rate":
+        print(json.dumps(ddp_rate(args)))
+        return 0
+    import torch
+
+    if not torch.cuda.is_available():
+        print(json.dumps({"skipped": "no CUDA device"}))
+        return 0
+    from scvo.cli._common import parse_size
+
+    args.size = parse_size(args.size)
+    print(json.dumps(train_rate(args) if args.what == "train" else infer_ms(args)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
