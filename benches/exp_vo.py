@@ -105,7 +105,7 @@ def exp_synth(args, out: Path) -> dict:
     res = {}
     for name, masks in (("with masks", True), ("without masks", False)):
         cfg = VOConfig(depth="sensor", size=seq.size, use_masks=masks)
-        m = run_vo(seq, cfg, out / f"synth_{'masks' if masks else 'nomasks'}", progress=not args.quiet).metrics
+        m = run_vo(seq, cfg, out / f"synth_{'masks' if masks else 'nomasks'}", progress=not args.quiet, overwrite=True).metrics
         res[name] = {**_row(name, m), "map": m.get("map"), "mask_fraction_mean": m["mask_fraction_mean"]}
     print(f"  {'':16s} {'ATE RMSE':>9s} {'acc mean':>9s} {'acc med':>8s} {'comp mean':>9s} {'comp med':>9s} "
           f"{'P@5cm':>6s} {'R@5cm':>6s} {'movers in map':>14s} {'mover cover':>11s} {'mask':>6s}")
@@ -140,7 +140,7 @@ def exp_7scenes(args, out: Path) -> dict:
     for name, ov in variants:
         cfg = apply_overrides(VOConfig(depth="sensor", fusion=False), ov)
         m = run_vo(seq, cfg, out / ("7s_" + name.split("(")[-1].strip(")").replace(" ", "_").replace(":", "").replace(",", "")),
-                   progress=not args.quiet).metrics
+                   progress=not args.quiet, overwrite=True).metrics
         rows.append(_row(name, m))
     acfg, ocfg = AlignConfig(), Open3DOdometryConfig()
 
@@ -199,7 +199,8 @@ def exp_mono(args, out: Path) -> dict:
             ("scvo --depth net --pose posenet (keyframe graph over PoseNet)", {"pose": "posenet"}),
         ):
             cfg = apply_overrides(VOConfig(depth="net", size=(w, h)), {"net.checkpoint": str(ckpt), **ov, **extra})
-            m = run_vo(seq, cfg, out / f"mono_{name}_{cfg.pose}", predictor=predictor, progress=not args.quiet).metrics
+            m = run_vo(seq, cfg, out / f"mono_{name}_{cfg.pose}", predictor=predictor, progress=not args.quiet,
+                       overwrite=True).metrics
             rows.append(_row(label, m))
 
         def pn_step(a, b):

@@ -2,9 +2,12 @@
 
 It nests the stage configs of the modules the loop calls (aligner, dynamic mask, pose graph, loop
 closure, fusion, rerun logging, evaluation) plus the loop's own (keyframes, tracking, graph edges,
-monocular mode). ``scvo run`` saves the resolved config as ``DIR/config.yaml``
-(``depth.config.save_config``); ``load_vo_config`` reads one back, ``--set key=value`` overrides
-dotted keys (``depth.config.apply_overrides``).
+monocular mode). ``resolve`` (a pure function) turns it into the configuration a run uses: "auto"
+depth and pose decided, and the settings that depend on the mode (``MONOCULAR_DEFAULTS``, the
+checkpoint's depth range, ``NETWORK_DESCRIPTOR_DEFAULTS``) applied to every key the user did not
+set. ``scvo run`` saves exactly that as ``DIR/config.yaml`` (``scvo_base.config.save_config``);
+``load_vo_config`` reads one back (running it again reproduces the run), ``--set key=value``
+overrides dotted keys (``scvo_base.config.apply_overrides``). Every float must be finite.
 
 Units: lengths in the loop's own sections that must work for metric sensor depth *and* network
 depth units are relative to the keyframe's median depth (``*_ratio``); the nested module configs
@@ -14,23 +17,26 @@ keep their own units (documented there).
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
-from depth.config import apply_overrides, config_from_dict, load_config
-from sequences.evaluation import DEFAULT_MAX_DIFF, DEFAULT_RPE_DELTA, DEFAULT_RPE_UNIT, RpeUnit
+from scvo_base.config import apply_overrides, config_to_dict, load_config
+from sequences.evaluation import EvaluationConfig
 from vo.align import AlignerConfig
 from vo.dynamic_mask import DynamicMaskConfig
 from vo.fusion import FusionConfig
 from vo.loop_closure import LoopClosureConfig
+from vo.mono.config import MonoConfig
 from vo.pose_graph import PoseGraphConfig
 from vo.rerun_log import RerunLogConfig
 
 # "auto" is resolved per run (``VOConfig.resolve``): depth "net" when a checkpoint is given, else
 # "sensor"; pose "both" (PoseNet guess refined by alignment) with depth "net", else "align".
 DepthSource = Literal["auto", "sensor", "net"]
-PoseSource = Literal["auto", "posenet", "align", "both"]
+PoseSource = Literal["auto", "posenet", "align", "both", "flow"]  # flow: vo.mono.FlowTracker (VOConfig.mono)
 
 
 @dataclass
@@ -150,24 +156,19 @@ class DescriptorConfig:
     # "thumbnail": network-free (vo.loop_closure.thumbnail_descriptor), works in both modes;
     # "network": DepthNet's pooled encoder features (net mode only), centred by the mean of the
     # first ``network_calibration_keyframes`` keyframes (pooled ReLU features are all alike).
+    # (with "network", loops.similarity_threshold defaults to NETWORK_DESCRIPTOR_DEFAULTS')
     kind: Literal["thumbnail", "network"] = "thumbnail"
     network_calibration_keyframes: int = 10
-    network_similarity_threshold: float = 0.5  # replaces loop_closure.similarity_threshold for "network"
 
 
 @dataclass
 class NetModeConfig:
-    """Monocular ``--depth net``: what differs from sensor depth."""
+    """The networks (DepthNet for monocular ``--depth net``, PoseNet for pose "posenet"/"both").
+    What else differs from sensor depth: ``MONOCULAR_DEFAULTS``."""
 
     checkpoint: str | None = None
-    device: str = "cpu"
+    device: str = "auto"  # "auto": CUDA when available, else CPU (as every scvo command)
     threads: int | None = None  # torch threads (None: torch's default)
-    # Network depth is less view-consistent than a sensor's: a mover must disagree more.
-    ddiff_threshold: float = 0.15
-    max_geometric_median: float = 0.08  # aligner's residual gate (only used if frames have depth)
-    fusion: FusionConfig = field(
-        default_factory=lambda: FusionConfig(units="median_depth", voxel_size=0.015, depth_min=0.05, depth_max=3.0)
-    )
 
 
 @dataclass
@@ -187,21 +188,6 @@ class OutputConfig:
 
 
 @dataclass
-class EvalConfig:
-    """Trajectory evaluation against ground truth (``sequences.evaluation``, what ``scvo eval`` runs)."""
-
-    align: Literal["auto", "none", "se3", "sim3"] = "auto"  # auto: se3 for sensor depth, sim3 monocular
-    max_diff: float = DEFAULT_MAX_DIFF
-    rpe_delta: float = DEFAULT_RPE_DELTA
-    rpe_unit: RpeUnit = DEFAULT_RPE_UNIT
-
-    def resolved_align(self, monocular: bool) -> str:
-        if self.align == "auto":
-            return "sim3" if monocular else "se3"
-        return self.align
-
-
-@dataclass
 class VOConfig:
     depth: DepthSource = "auto"
     pose: PoseSource = "auto"
@@ -213,6 +199,9 @@ class VOConfig:
     mask_residual_outliers: bool = True
     fusion: bool = True
     max_frames: int | None = None  # stop after this many frames
+    # A sequence that states no intrinsics gets K from a field-of-view guess; the VO refuses it
+    # unless this is on (``scvo run --guess-intrinsics``): a wrong K bends every pose.
+    accept_guessed_intrinsics: bool = False
     read_threads: int = 1  # background threads decoding the next frames (0: read in the loop)
     keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -222,20 +211,19 @@ class VOConfig:
     output: OutputConfig = field(default_factory=OutputConfig)
     align: AlignerConfig = field(default_factory=AlignerConfig)
     mask: DynamicMaskConfig = field(default_factory=DynamicMaskConfig)
-    # Loop edges pass a strict alignment check before they are added; a Cauchy kernel at 3 sigma then
-    # mostly ignores the very drift they should correct (measured: synthetic loop with depth-scale
-    # drift, ATE 6.6 cm without loops, 5.9 cm at 3 sigma, 3.0 cm at 10 sigma, 3.0 cm without kernel).
-    graph: PoseGraphConfig = field(default_factory=lambda: PoseGraphConfig(loop_kernel_param=10.0))
+    graph: PoseGraphConfig = field(default_factory=PoseGraphConfig)
     loops: LoopClosureConfig = field(default_factory=LoopClosureConfig)
     tsdf: FusionConfig = field(default_factory=FusionConfig)
     rerun: RerunLogConfig = field(default_factory=RerunLogConfig)
-    eval: EvalConfig = field(default_factory=EvalConfig)
+    # trajectory evaluation against ground truth, what ``scvo eval`` runs (align: MONOCULAR_DEFAULTS)
+    eval: EvaluationConfig = field(default_factory=EvaluationConfig)
+    mono: MonoConfig = field(default_factory=MonoConfig)  # pose "flow": flow + E/PnP, DepthNet scale
 
     def __post_init__(self):
         if self.depth not in ("auto", "sensor", "net"):
             raise ValueError(f"VOConfig.depth must be 'auto', 'sensor' or 'net', got {self.depth!r}")
-        if self.pose not in ("auto", "posenet", "align", "both"):
-            raise ValueError(f"VOConfig.pose must be 'auto', 'posenet', 'align' or 'both', got {self.pose!r}")
+        if self.pose not in ("auto", "posenet", "align", "both", "flow"):
+            raise ValueError(f"VOConfig.pose must be 'auto', 'posenet', 'align', 'both' or 'flow', got {self.pose!r}")
         w, h = (int(v) for v in self.size)
         if w < 32 or h < 32:
             raise ValueError(f"VOConfig.size must be at least 32x32, got {w}x{h}")
@@ -244,30 +232,11 @@ class VOConfig:
             raise ValueError(f"VOConfig.max_frames must be >= 1, got {self.max_frames}")
         if self.read_threads < 0:
             raise ValueError(f"VOConfig.read_threads must be >= 0, got {self.read_threads}")
+        check_finite(self, "VOConfig")
 
-    def resolve(self, has_depth: bool, where: str = "the sequence", has_network: bool = False) -> "VOConfig":
-        """A copy with "auto" depth and pose decided (see ``DepthSource``), checked for consistency.
-        ``has_network``: a predictor is given directly (instead of ``net.checkpoint``)."""
-        has_network = has_network or self.net.checkpoint is not None
-        depth = self.depth
-        if depth == "auto":
-            if has_network:
-                depth = "net"
-            elif has_depth:
-                depth = "sensor"
-            else:
-                raise ValueError(
-                    f"{where} has no depth maps: monocular mode needs --checkpoint (a scvo checkpoint), "
-                    "or give a sequence with depth for --depth sensor"
-                )
-        if depth == "sensor" and not has_depth:
-            raise ValueError(f"{where} has no depth maps: --depth sensor needs RGB-D (use --depth net with --checkpoint)")
-        pose = self.pose
-        if pose == "auto":
-            pose = "both" if depth == "net" else "align"
-        out = dataclasses.replace(self, depth=depth, pose=pose)
-        out.check(has_network)
-        return out
+    def resolve(self, has_depth: bool, where: str = "the sequence", has_network: bool = False, **kw) -> "VOConfig":
+        """``resolve(self, has_sensor_depth=has_depth, has_network=has_network, where=where, **kw)``."""
+        return resolve(self, has_sensor_depth=has_depth, has_network=has_network, where=where, **kw)
 
     @property
     def monocular(self) -> bool:
@@ -289,15 +258,139 @@ class VOConfig:
             raise ValueError(f"{what} needs --checkpoint (a scvo checkpoint with DepthNet and PoseNet)")
 
 
+# Settings that depend on the mode, applied by ``resolve`` to every key the user did not set.
+MONOCULAR_DEFAULTS: dict[str, Any] = {
+    "graph.use_sim3": True,  # monocular scale drifts: Sim(3) keyframes
+    # Network depth is less view-consistent than a sensor's: a mover must disagree more.
+    "mask.ddiff_threshold": 0.15,
+    "align.direct.max_geometric_median": 0.08,  # the aligner's residual gate (only used if frames have depth)
+    "eval.align": "sim3",  # a monocular trajectory has no metric scale
+    # the map in units of the first keyframe's median (network) depth
+    "tsdf.units": "median_depth",
+    "tsdf.voxel_size": 0.015,
+    "tsdf.depth_min": 0.05,
+    "tsdf.depth_max": 3.0,
+}
+# Monocular: the depth range the aligner and the mask accept is the checkpoint's (ModelConfig
+# min_depth / max_depth), given to ``resolve`` as ``network_depth_range``.
+NETWORK_DEPTH_RANGE_KEYS = (("align.direct.min_depth", "mask.min_depth"), ("align.direct.max_depth", "mask.max_depth"))
+# Pose "flow" (vo.mono): keyframe-to-keyframe edges come from the tracker's geometry; covisibility
+# edges from photometric direct alignment on network depth pulled the graph (KITTI 07 0-59 smoke
+# run: Sim(3) ATE 1.52 m with them, 0.54 m without; benches/exp_mono.py).
+FLOW_DEFAULTS: dict[str, Any] = {
+    "edges.covisibility_keyframes": 0,
+}
+NETWORK_DESCRIPTOR_DEFAULTS: dict[str, Any] = {
+    "loops.similarity_threshold": 0.5,  # DepthNet's centred encoder features are less alike than thumbnails
+}
+
+
+def resolve(
+    cfg: VOConfig,
+    *,
+    has_sensor_depth: bool,
+    has_network: bool = False,
+    network_depth_range: tuple[float, float] | None = None,
+    user_set: Collection[str] | None = None,
+    where: str = "the sequence",
+) -> VOConfig:
+    """The configuration a run uses (pure: no I/O): "auto" depth and pose decided (``DepthSource``),
+    the mode's settings (``MONOCULAR_DEFAULTS``, ``network_depth_range`` = the checkpoint's
+    (min_depth, max_depth), ``NETWORK_DESCRIPTOR_DEFAULTS``) applied to every key not in
+    ``user_set``, then checked for consistency (a ValueError naming what to change).
+
+    ``has_network``: a predictor is given (or ``net.checkpoint`` is set). ``user_set``: the dotted
+    keys the user set (``scvo run``: the --config file's keys, the options and --set); None: every
+    key whose value differs from ``VOConfig()``'s. Resolving a resolved configuration again gives
+    it back unchanged."""
+    has_network = has_network or cfg.net.checkpoint is not None
+    depth = cfg.depth
+    if depth == "auto":
+        if has_network:
+            depth = "net"
+        elif has_sensor_depth:
+            depth = "sensor"
+        else:
+            raise ValueError(
+                f"{where} has no depth maps: monocular mode needs --checkpoint (a scvo checkpoint), "
+                "or give a sequence with depth for --depth sensor"
+            )
+    if depth == "sensor" and not has_sensor_depth:
+        raise ValueError(f"{where} has no depth maps: --depth sensor needs RGB-D (use --depth net with --checkpoint)")
+    pose = cfg.pose
+    if pose == "auto":
+        pose = "both" if depth == "net" else "align"
+    user = set(changed_keys(cfg) if user_set is None else user_set)
+    mode: dict[str, Any] = {}
+    if depth == "net":
+        mode.update(MONOCULAR_DEFAULTS)
+        if network_depth_range is not None:
+            for keys, value in zip(NETWORK_DEPTH_RANGE_KEYS, network_depth_range):
+                mode.update({k: float(value) for k in keys})
+    if pose == "flow":
+        mode.update(FLOW_DEFAULTS)
+    if cfg.descriptor.kind == "network":
+        mode.update(NETWORK_DESCRIPTOR_DEFAULTS)
+    mode = {k: v for k, v in mode.items() if not _is_set(k, user)}
+    out = apply_overrides(cfg, {"depth": depth, "pose": pose, **mode})
+    out.check(has_network)
+    return out
+
+
+def _is_set(key: str, user: set[str]) -> bool:
+    """The user set ``key`` or a section holding it (``tsdf`` as a whole)."""
+    parts = key.split(".")
+    return any(".".join(parts[:i]) in user for i in range(1, len(parts) + 1))
+
+
+def flat_keys(data: Mapping, prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1} (leaves only)."""
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        if isinstance(v, Mapping) and v:
+            out.update(flat_keys(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def changed_keys(cfg: VOConfig, base: VOConfig | None = None) -> set[str]:
+    """Dotted keys whose value differs from ``base`` (default ``VOConfig()``)."""
+    a = flat_keys(config_to_dict(cfg))
+    b = flat_keys(config_to_dict(base if base is not None else VOConfig()))
+    return {k for k, v in a.items() if b.get(k, _MISSING) != v}
+
+
+_MISSING = object()
+
+
+def check_finite(cfg: Any, where: str) -> None:
+    """Every float in a (nested) dataclass config is finite: a ValueError naming the key otherwise
+    (NaN passes every ``<=`` check, so a ``--set x=.nan`` would otherwise be accepted)."""
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        name = f"{where}.{f.name}"
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            check_finite(v, name)
+        elif isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"{name} must be a finite number, got {v}")
+        elif isinstance(v, (tuple, list)):
+            for i, x in enumerate(v):
+                if isinstance(x, float) and not math.isfinite(x):
+                    raise ValueError(f"{name}[{i}] must be a finite number, got {x}")
+
+
 def load_vo_config(path: str | os.PathLike) -> VOConfig:
     """A YAML file (e.g. a previous run's config.yaml) -> VOConfig; unknown keys are errors."""
     return load_config(VOConfig, path)
 
 
-def vo_config_from_dict(data: dict) -> VOConfig:
-    return config_from_dict(VOConfig, data)
+def config_file_keys(path: str | os.PathLike) -> set[str]:
+    """The dotted keys a YAML config file sets (what ``resolve`` must not override)."""
+    import yaml
 
-
-def with_overrides(cfg: VOConfig, overrides: dict) -> VOConfig:
-    """Dotted-key overrides, e.g. {"keyframes.max_rotation_deg": 5}."""
-    return apply_overrides(cfg, overrides) if overrides else dataclasses.replace(cfg)
+    try:
+        data = yaml.safe_load(open(path).read()) or {}
+    except (OSError, yaml.YAMLError):
+        return set()  # load_vo_config reports the problem
+    return set(flat_keys(data)) if isinstance(data, Mapping) else set()

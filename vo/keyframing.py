@@ -125,7 +125,7 @@ class KeyframeGraph:
                     scale_prev_new = self.scale_between(prev_depth, depth, T_prev_new)
                 if self.monocular and cfg.use_masks and reason != "lost":
                     masks = dynamic_mask(prev_depth, invert_se3(T_prev_new), K, depth * scale_prev_new, cfg.mask)
-                    mask_cur = masks.cur
+                    mask_cur = masks.cur if mask_cur is None else (masks.cur | mask_cur)  # | the tracker's flow movers
                     prev_movers = masks.kf if prev_movers is None else prev_movers | masks.kf
                 if cfg.use_masks:
                     self.add_mover_votes(prev, prev_movers)

@@ -51,14 +51,33 @@ def fuse_keyframes(
 
 
 def write_map(out_dir: str | Path, mesh, fusion: TsdfFusion, cfg: OutputConfig) -> None:
-    """mesh.ply and cloud.ply as ``cfg`` asks."""
+    """mesh.ply and cloud.ply as ``cfg`` asks, each complete or absent (``outputs.atomic_output``)."""
     import open3d as o3d
 
     out_dir = Path(out_dir)
-    if cfg.write_mesh and not o3d.io.write_triangle_mesh(str(out_dir / outputs.MESH), mesh):
-        raise OSError(f"{out_dir / outputs.MESH}: could not write the mesh")
+    if cfg.write_mesh:
+        with outputs.atomic_output(out_dir / outputs.MESH, quiet_native=True) as tmp:
+            if not (o3d.io.write_triangle_mesh(str(tmp), mesh) and outputs.ply_complete(tmp)):
+                raise outputs.OutputWriteError(f"{out_dir / outputs.MESH}: could not be written{_why(out_dir)}")
     if cfg.write_cloud:
-        fusion.save(None, out_dir / outputs.CLOUD)
+        with outputs.atomic_output(out_dir / outputs.CLOUD, quiet_native=True) as tmp:
+            try:
+                fusion.save(None, tmp)
+                ok = outputs.ply_complete(tmp)
+            except OSError:
+                ok = False
+            if not ok:
+                raise outputs.OutputWriteError(f"{out_dir / outputs.CLOUD}: could not be written{_why(out_dir)}")
+
+
+def _why(folder: Path) -> str:
+    """Open3D's writers only say "failed": name a full disk when it is one."""
+    import shutil
+
+    try:
+        return " (no space left on device)" if shutil.disk_usage(folder).free < 1 << 20 else ""
+    except OSError:
+        return ""
 
 
 class LiveMap:

@@ -23,7 +23,8 @@ def write_keyframes_and_graph(
 ) -> None:
     """keyframes.txt (TUM, optimised keyframe poses) and graph.json (keyframes and edges)."""
     kf_traj = Trajectory(np.asarray([r.timestamp for r in keyframes]), np.stack([T_world_kf[r.kf_id] for r in keyframes]))
-    write_tum_trajectory(out_dir / outputs.KEYFRAMES, kf_traj, header=f"scvo run {name}: keyframes (optimised)")
+    with outputs.atomic_output(out_dir / outputs.KEYFRAMES) as tmp:
+        write_tum_trajectory(tmp, kf_traj, header=f"scvo run {name}: keyframes (optimised)")
     outputs.write_json(
         out_dir / outputs.GRAPH,
         {
@@ -113,18 +114,14 @@ def evaluate_run(
     gt = sequence.ground_truth
     alignment = None
     if gt is not None and len(traj) >= 3:
-        from sequences.evaluation import evaluate_trajectory
+        from sequences.evaluation import evaluate_config
         from sequences.trajectory import read_tum_trajectory
 
-        ec = cfg.eval
         try:
-            m = evaluate_trajectory(
+            m = evaluate_config(
                 read_tum_trajectory(out_dir / outputs.TRAJECTORY),
                 gt,
-                align=ec.resolved_align(cfg.monocular),
-                max_diff=ec.max_diff,
-                rpe_delta=ec.rpe_delta,
-                rpe_unit=ec.rpe_unit,
+                cfg.eval,
                 est_name=str(out_dir / outputs.TRAJECTORY),
                 gt_name=str(describe.get("ground_truth", {}).get("file") or "ground truth"),
             )
@@ -137,11 +134,13 @@ def evaluate_run(
             if cfg.output.plots:
                 from sequences.plot import plot_trajectory_evaluation
 
-                plot_trajectory_evaluation(m, out_dir / outputs.PLOT)
+                with outputs.atomic_output(out_dir / outputs.PLOT) as tmp:
+                    plot_trajectory_evaluation(m, tmp)
     elif cfg.output.plots and len(traj) >= 2:
         from sequences.plot import plot_trajectories
 
-        plot_trajectories(out_dir / outputs.PLOT, traj.timestamps, traj.positions, title=f"scvo run {sequence.name}")
+        with outputs.atomic_output(out_dir / outputs.PLOT) as tmp:
+            plot_trajectories(tmp, traj.timestamps, traj.positions, title=f"scvo run {sequence.name}")
     static = Path(sequence.path) / "scene_static.ply"
     if mesh is not None and cfg.output.map_eval and static.is_file() and len(mesh.triangles):
         registration = map_registration(sequence, traj, frame_indices, alignment, cfg.graph.use_sim3)
@@ -189,6 +188,17 @@ def _count(items) -> dict:
     for x in items:
         out[x] = out.get(x, 0) + 1
     return out
+
+
+def stage_breakdown(timings_ms: dict[str, float]) -> str:
+    """One line: each stage's wall time in ms per processed frame, costliest first (``metrics.json``
+    ``timings_ms``; final optimisation, fusion and evaluation are spread over the frames too)."""
+    from vo.timing import NON_TRACKING_STAGES
+
+    items = sorted(timings_ms.items(), key=lambda kv: -kv[1])
+    tracking = sum(v for k, v in timings_ms.items() if k not in NON_TRACKING_STAGES)
+    parts = ", ".join(f"{k} {v:.1f}" for k, v in items)
+    return f"ms per frame by stage: {parts} (tracking stages {tracking:.1f}, total {sum(timings_ms.values()):.1f})"
 
 
 def finish_timing(metrics: dict, timer, frames: int, t_start: float) -> None:

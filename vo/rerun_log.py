@@ -194,6 +194,14 @@ class RerunLogger:
         for stage, ms in timings_ms.items():
             self._rec.log(f"timings/{stage}", self._rr.Scalars(float(ms)))
 
+    def log_scalars(self, prefix: str, values: Mapping[str, float | None]) -> None:
+        """Scalars under <prefix>/<name> (None values are skipped)."""
+        if self._rec is None:
+            return
+        for name, v in values.items():
+            if v is not None:
+                self._rec.log(f"{prefix}/{name}", self._rr.Scalars(float(v)))
+
     def log_event(self, text: str, level: str = "INFO") -> None:
         if self._rec is None:
             return

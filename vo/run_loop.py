@@ -29,9 +29,12 @@ monocular flow tracker); the loop uses only this interface of it:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import errno
 import os
 import time
+from collections.abc import Collection
 from typing import Callable
 
 import numpy as np
@@ -39,7 +42,7 @@ import numpy as np
 from scvo_base.config import save_config
 from sequences.trajectory import Trajectory, TumTrajectoryWriter, write_tum_trajectory
 from vo import outputs, report
-from vo.config import VOConfig
+from vo.config import VOConfig, resolve
 from vo.interrupt import DeferredInterrupt
 from vo.keyframes import keyframe_reason
 from vo.keyframing import KeyframeGraph, NewKeyframe
@@ -52,35 +55,14 @@ from vo.timing import StageTimer
 from vo.tracker import Tracker
 
 
-def stage_configs(cfg: VOConfig, predictor):
-    """(configuration the stages run with, loop-closure config, fusion config) for this mode."""
-    align_cfg, mask_cfg, graph_cfg, fusion_cfg = cfg.align, cfg.mask, cfg.graph, cfg.tsdf
-    if cfg.monocular:
-        mc = predictor.model_config
-        align_cfg = dataclasses.replace(
-            cfg.align,
-            direct=dataclasses.replace(
-                cfg.align.direct,
-                min_depth=mc.min_depth,
-                max_depth=mc.max_depth,
-                max_geometric_median=cfg.net.max_geometric_median,
-            ),
-        )
-        mask_cfg = dataclasses.replace(
-            cfg.mask, ddiff_threshold=cfg.net.ddiff_threshold, min_depth=mc.min_depth, max_depth=mc.max_depth
-        )
-        graph_cfg = dataclasses.replace(cfg.graph, use_sim3=True)  # monocular scale drifts
-        fusion_cfg = cfg.net.fusion
-    loop_cfg = cfg.loops
-    if cfg.descriptor.kind == "network":
-        loop_cfg = dataclasses.replace(cfg.loops, similarity_threshold=cfg.descriptor.network_similarity_threshold)
-    run_cfg = dataclasses.replace(cfg, align=align_cfg, mask=mask_cfg, graph=graph_cfg)
-    return run_cfg, loop_cfg, fusion_cfg
-
-
 def make_tracker(cfg: VOConfig, predictor=None):
     """The frame tracker the loop uses (interface: module docstring). ``cfg``: the stage
-    configuration (``stage_configs``). Direct alignment against the keyframe (``vo.tracker``)."""
+    configuration (``vo.config.resolve``). Direct alignment against the keyframe (``vo.tracker``);
+    pose "flow": flow + essential matrix / PnP with DepthNet scale (``vo.mono.FlowTracker``)."""
+    if cfg.pose == "flow":
+        from vo.mono.tracker import FlowTracker
+
+        return FlowTracker(cfg)
     return Tracker(cfg)
 
 
@@ -95,8 +77,10 @@ class VisualOdometry:
         predictor=None,
         rerun: tuple[str, str | None] = ("off", None),
         progress: bool = False,
+        user_set: Collection[str] | None = None,
+        overwrite: bool = False,
     ):
-        cfg = cfg.resolve(sequence.has_depth, str(sequence.path), has_network=predictor is not None)
+        cfg = resolve_for(sequence, cfg, predictor, user_set)
         if cfg.needs_network and predictor is None:
             raise ValueError("this configuration needs a DepthPredictor (monocular mode needs --checkpoint)")
         if cfg.needs_network and cfg.pose in ("posenet", "both") and getattr(predictor, "pose_net", None) is None:
@@ -106,24 +90,32 @@ class VisualOdometry:
         self.predictor = predictor
         self.progress = progress
         self.rerun = rerun
-        self.out = outputs.ensure_out_dir(out_dir)
+        self.out = outputs.prepare_out_dir(out_dir, overwrite)  # refuses an earlier run's outputs
         self.timer = StageTimer()
         self.monocular = cfg.monocular
-        self.run_cfg, loop_cfg, self.fusion_cfg = stage_configs(cfg, predictor)
 
-        self.tracker = make_tracker(self.run_cfg, predictor)
+        self.tracker = make_tracker(cfg, predictor)
         self.logger = RerunLogger(rerun[0], rerun[1], cfg=cfg.rerun)
-        self.keyframes = KeyframeGraph(sequence, self.run_cfg, self.timer, self.logger, loop_cfg)
+        self.mono_log = None  # pose "flow": per-frame model / scale, mask overlays (vo.mono.recorder)
+        if cfg.pose == "flow":
+            from vo.mono.recorder import MonoRecorder
+
+            self.mono_log = MonoRecorder(self.out, len(sequence), cfg.mono.overlay_frames, self.logger)
+        self.keyframes = KeyframeGraph(sequence, cfg, self.timer, self.logger)
         self.view = LiveView(self.logger, sequence, self.timer)
         live = cfg.output.live_fusion
         self.live_map: LiveMap | None = None
         if cfg.fusion and (live == "on" or (live == "auto" and self.logger.enabled)):
-            self.live_map = LiveMap(self.fusion_cfg, cfg.output.live_delay_keyframes, self.timer, self.logger)
+            self.live_map = LiveMap(cfg.tsdf, cfg.output.live_delay_keyframes, self.timer, self.logger)
 
-        save_config(cfg, self.out / outputs.CONFIG)
-        self.traj_writer = TumTrajectoryWriter(
-            self.out / outputs.TRAJECTORY, header=f"scvo run {sequence.name}: live (pre-optimisation) poses"
-        )
+        with outputs.atomic_output(self.out / outputs.CONFIG) as tmp:
+            save_config(cfg, tmp)  # exactly the configuration that runs
+        try:
+            self.traj_writer = TumTrajectoryWriter(
+                self.out / outputs.TRAJECTORY, header=f"scvo run {sequence.name}: live (pre-optimisation) poses"
+            )
+        except OSError as exc:
+            raise outputs.OutputWriteError(f"{self.out / outputs.TRAJECTORY}: {outputs.describe_os_error(exc)}") from None
         self.frames: list[FrameRecord] = []
         self.stats = RunStats()
         self.prev: PreviousFrame | None = None
@@ -219,6 +211,8 @@ class VisualOdometry:
             if self.predictor is not None and self.cfg.pose in ("posenet", "both"):
                 with self.timer.stage("posenet"):
                     T_prev_cur_pn = self.predictor.predict_pose(image, self.prev.frame.image)
+            elif self.cfg.pose == "flow" and getattr(self.predictor, "pose_net", None) is not None:
+                T_prev_cur_pn = self._posenet_on_demand(image, self.prev.frame.image)  # a fallback only
             outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
             self.frames_since_kf += 1
             if outcome.lost and self._rescue_keyframe():
@@ -226,6 +220,8 @@ class VisualOdometry:
                 outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
                 self.frames_since_kf = 1
             T_kf_cur, mask_cur, result = outcome.T_kf_cur, outcome.mask_cur, outcome.result
+            if self.mono_log is not None:
+                self.mono_log.frame(n, frame, outcome, self.tracker.kf_image)
             reason = self._keyframe_reason(outcome, n)
             if outcome.lost:
                 status = "lost"
@@ -238,6 +234,18 @@ class VisualOdometry:
         self._record(frame, T_kf_cur, status, mask_cur)
         self.prev = PreviousFrame(frame, depth_sensor, T_kf_cur, self.kf_id, status, result, mask_cur)
         self.n += 1
+
+    def _posenet_on_demand(self, image, prev_image):
+        """PoseNet's T_prev_cur, computed when the tracker calls it (once per frame at most)."""
+        memo: list = []
+
+        def pose():
+            if not memo:
+                with self.timer.stage("posenet"):
+                    memo.append(self.predictor.predict_pose(image, prev_image))
+            return memo[0]
+
+        return pose
 
     def _keyframe_reason(self, outcome, n: int) -> str | None:
         """Why the tracked frame becomes a keyframe (None: it does not); counts a lost frame."""
@@ -275,18 +283,35 @@ class VisualOdometry:
 
     def close(self) -> None:
         """Release files and the viewer connection without writing results (after an error)."""
-        self.traj_writer.close()
+        with contextlib.suppress(OSError):  # e.g. the disk is full: the error being raised says so
+            self.traj_writer.close()
         self.logger.close()
 
-    def finish(self, interrupted: bool = False) -> VOResult:
+    def finish(self, interrupted: bool = False, signal_name: str | None = None) -> VOResult:
+        """Optimise, re-fuse, evaluate and write every output (also after an interrupt:
+        ``signal_name`` the signal that stopped the loop). A failed write (a full disk) leaves no
+        partial file and raises one ``outputs.OutputWriteError``; metrics.json, written last, is
+        then absent."""
+        try:
+            return self._finish(interrupted, signal_name)
+        except OSError as exc:
+            self.close()
+            outputs.remove_partials(self.out)
+            if isinstance(exc, outputs.OutputWriteError):
+                raise
+            raise outputs.OutputWriteError(f"{self.out}: {outputs.describe_os_error(exc)}") from exc
+
+    def _finish(self, interrupted: bool, signal_name: str | None) -> VOResult:
         self.t_loop_end = time.perf_counter()
         self.traj_writer.close()
         n = self.n = len(self.frames)  # frames fully recorded
         metrics: dict = {"interrupted": bool(interrupted), "frames": n}
+        if interrupted:
+            metrics["interrupted_by"] = signal_name
         if n == 0:
             outputs.write_json(self.out / outputs.METRICS, {**metrics, "frames_tracked": 0, "fps": 0.0, "timings_ms": {}})
             self.logger.close()
-            return VOResult(self.out, Trajectory(np.zeros(0), np.zeros((0, 4, 4))), [], metrics, interrupted)
+            return VOResult(self.out, Trajectory(np.zeros(0), np.zeros((0, 4, 4))), [], metrics, interrupted, signal_name)
 
         with self.timer.stage("final_optimization"):
             self.graph.optimize_full()
@@ -297,7 +322,8 @@ class VisualOdometry:
         traj = Trajectory(np.asarray([rec.timestamp for rec in self.frames]), np.stack([world[i] for i in range(n)]))
         records = list(self.store.records.values())
         with self.timer.stage("write"):
-            write_tum_trajectory(self.out / outputs.TRAJECTORY, traj, header=f"scvo run {self.seq.name}: optimised poses")
+            with outputs.atomic_output(self.out / outputs.TRAJECTORY) as tmp:
+                write_tum_trajectory(tmp, traj, header=f"scvo run {self.seq.name}: optimised poses")
             report.write_keyframes_and_graph(
                 self.out, self.seq.name, records, T_world_kf, scales, self.graph.edges, self.keyframes.use_sim3
             )
@@ -309,23 +335,25 @@ class VisualOdometry:
             self.live_map = None  # free the live map before building the final one
             with self.timer.stage("fusion"):
                 mesh, fusion, self.fused_keyframes = fuse_keyframes(
-                    records, T_world_kf, scales, self.K, self.store.load, self.fusion_cfg,
+                    records, T_world_kf, scales, self.K, self.store.load, self.cfg.tsdf,
                     every=self.cfg.output.fusion_every_keyframes, progress=self.progress,
                 )
             with self.timer.stage("write"):
                 write_map(self.out, mesh, fusion, self.cfg.output)
         metrics.update(self._metrics(records, interrupted))
+        if self.mono_log is not None:
+            metrics["mono"] = self.mono_log.summary()
         frame_indices = [rec.index for rec in self.frames]
-        report.evaluate_run(self.out, self.seq, traj, frame_indices, mesh, self.run_cfg, metrics, self.describe, self.timer)
+        report.evaluate_run(self.out, self.seq, traj, frame_indices, mesh, self.cfg, metrics, self.describe, self.timer)
         metrics["wall_s"]["finish"] = time.perf_counter() - self.t_loop_end
         self.view.final(traj.positions, frame_indices, T_world_kf, self.graph.edges, mesh)
         report.finish_timing(metrics, self.timer, n, self.t_start)
         outputs.write_json(self.out / outputs.METRICS, metrics)
-        return VOResult(self.out, traj, records, metrics, interrupted)
+        return VOResult(self.out, traj, records, metrics, interrupted, signal_name)
 
     def _metrics(self, records, interrupted: bool) -> dict:
         return report.run_metrics(
-            cfg=self.run_cfg,
+            cfg=self.cfg,
             sequence=self.seq,
             describe=self.describe,
             rerun=self.rerun,
@@ -339,6 +367,56 @@ class VisualOdometry:
             loop_s=self.t_loop_end - self.t_start,
             loop_closure=self.keyframes.loop_enabled,
             interrupted=interrupted,
+        )
+
+
+def resolve_for(sequence, cfg: VOConfig, predictor=None, user_set: Collection[str] | None = None) -> VOConfig:
+    """``vo.config.resolve`` for this sequence and predictor (its depth range in monocular mode)."""
+    mc = getattr(predictor, "model_config", None)
+    return resolve(
+        cfg,
+        has_sensor_depth=sequence.has_depth,
+        has_network=predictor is not None,
+        network_depth_range=None if mc is None else (mc.min_depth, mc.max_depth),
+        user_set=user_set,
+        where=str(sequence.path),
+    )
+
+
+def wants_network_depth(cfg: VOConfig) -> bool:
+    """Will this configuration run monocular (DepthNet depth)? The auto-depth rule: depth "net"
+    when a checkpoint is given, else the sensor's (``vo.config.resolve``)."""
+    return cfg.depth == "net" or (cfg.depth == "auto" and cfg.net.checkpoint is not None)
+
+
+def open_for_vo(path: str | os.PathLike, cfg: VOConfig, **options):
+    """The sequence at ``path`` opened as the VO needs it: at ``cfg.size``, without reading depth in
+    monocular mode (the sensor's depth, if any, is not used), and refused when its intrinsics are
+    only guessed (``check_intrinsics``). ``options``: more ``sequences.open_sequence`` arguments."""
+    import warnings
+
+    from sequences import GuessWarning, open_sequence
+
+    options["size"] = tuple(cfg.size)
+    if wants_network_depth(cfg):
+        options.setdefault("load_depth", False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", GuessWarning)  # refused or accepted explicitly below
+        seq = open_sequence(path, **options)
+    check_intrinsics(seq, cfg)
+    return seq
+
+
+def check_intrinsics(sequence, cfg: VOConfig) -> None:
+    """A ValueError when the sequence states no intrinsics (its K is a field-of-view guess) and
+    ``cfg.accept_guessed_intrinsics`` is off: a guessed K silently bends every pose."""
+    sensor = getattr(sequence, "sensor", None)
+    source = str(getattr(sensor, "K_source", ""))
+    if source.startswith("guess") and not cfg.accept_guessed_intrinsics:
+        raise ValueError(
+            f"{sequence.path}: no intrinsics found (cam.txt, calib.txt, sequence.yaml); the VO needs them: pass "
+            "--intrinsics fx,fy,cx,cy (or a file with a 3x3 K), or --guess-intrinsics to accept a "
+            f"{sensor.fov_deg:g} deg field-of-view guess"
         )
 
 
@@ -360,27 +438,32 @@ def run_vo(
     progress: bool = True,
     rerun: tuple[str, str | None] = ("off", None),
     on_frame: Callable[[int], None] | None = None,
+    user_set: Collection[str] | None = None,
+    overwrite: bool = False,
 ) -> VOResult:
-    """Run the VO loop over ``sequence`` (a ``sequences.Sequence``, or a path opened at
-    ``cfg.size``) and write the outputs to ``out_dir``. ``predictor``: a ``depth.DepthPredictor``
-    (built from ``cfg.net.checkpoint`` when None and the configuration needs one). ``on_frame(n)``
-    is called before frame n (tests use it to interrupt). Ctrl-C (KeyboardInterrupt) stops the loop
-    and still writes everything; the result then has ``interrupted=True``."""
+    """Run the VO loop over ``sequence`` (a ``sequences.Sequence``, or a path opened with
+    ``open_for_vo``) and write the outputs to ``out_dir``; what ``scvo run`` does. ``predictor``: a
+    ``depth.DepthPredictor`` (built from ``cfg.net.checkpoint`` when None and the configuration
+    needs one, before anything is written). ``user_set``: the config keys the user set
+    (``vo.config.resolve``). ``out_dir`` holding an earlier run's outputs is refused unless
+    ``overwrite`` (they are then removed first). ``on_frame(n)`` is called before frame n (tests use
+    it to interrupt). Ctrl-C or SIGTERM (or a KeyboardInterrupt) stops the loop at the next frame
+    and still writes everything; the result then has ``interrupted=True`` (``signal``: which)."""
     from tqdm import tqdm
 
     cfg = cfg or VOConfig()
     if isinstance(sequence, (str, os.PathLike)):
-        from sequences import open_sequence
-
-        sequence = open_sequence(sequence, size=cfg.size)
-    cfg = cfg.resolve(sequence.has_depth, str(sequence.path), has_network=predictor is not None)
+        sequence = open_for_vo(sequence, cfg)
+    check_intrinsics(sequence, cfg)
+    cfg = resolve_for(sequence, cfg, predictor, user_set)
+    outputs.check_out_dir(out_dir, overwrite)  # before anything is loaded or written
     if cfg.max_frames is not None and cfg.max_frames < len(sequence):
         sequence = sequence[: cfg.max_frames]
     if predictor is None:
         predictor = build_predictor(cfg)
-    vo = VisualOdometry(sequence, cfg, out_dir, predictor, rerun, progress)
+    vo = VisualOdometry(sequence, cfg, out_dir, predictor, rerun, progress, user_set=user_set, overwrite=overwrite)
     interrupted = False
-    stop = DeferredInterrupt()  # Ctrl-C stops at the next frame boundary (state stays consistent)
+    stop = DeferredInterrupt()  # Ctrl-C / SIGTERM stop at the next frame boundary (state stays consistent)
     bar = tqdm(total=len(sequence), desc="scvo run", unit="frame", disable=not progress, dynamic_ncols=True)
     frames = sequence.prefetch(threads=cfg.read_threads, ahead=4) if cfg.read_threads > 0 else iter(sequence)
     t_read = time.perf_counter()
@@ -400,6 +483,13 @@ def run_vo(
             t_read = time.perf_counter()
     except KeyboardInterrupt:
         interrupted = True
+    except OSError as exc:
+        vo.close()  # the live trajectory.txt stays: a valid prefix
+        if exc.errno == errno.ENOSPC:
+            raise outputs.OutputWriteError(
+                f"{vo.out}: no space left on device (trajectory.txt holds the frames tracked before)"
+            ) from None
+        raise
     except BaseException:
         vo.close()  # the live trajectory.txt stays: a valid prefix
         raise
@@ -408,4 +498,4 @@ def run_vo(
         bar.close()
         if hasattr(frames, "close"):
             frames.close()
-    return vo.finish(interrupted=interrupted or stop.requested)
+    return vo.finish(interrupted=interrupted or stop.requested, signal_name=stop.signal_name)

@@ -68,6 +68,7 @@ class VOResult:
     keyframes: list[Keyframe]
     metrics: dict
     interrupted: bool = False
+    signal: str | None = None  # "SIGINT" | "SIGTERM" when a signal stopped the loop
 
     @property
     def ate_rmse(self) -> float | None:

@@ -8,7 +8,10 @@ sequence has ground truth), trajectory.png and config.yaml (the resolved configu
 Depth: --depth sensor uses the sequence's depth (RGB-D; unregistered depth such as 7-Scenes' is
 warped into the RGB camera), --depth net runs DepthNet from --checkpoint on keyframes (monocular,
 Sim(3) pose graph, Sim(3)-aligned ATE). Without --depth: net when --checkpoint is given, else sensor.
-Configuration: defaults < --config FILE.yaml (e.g. a previous run's config.yaml) < options < --set.
+Configuration: defaults < --config FILE.yaml (e.g. a previous run's config.yaml) < options < --set;
+settings that depend on the mode (monocular: Sim(3) graph, the checkpoint's depth range, ...) apply
+to every key not set so; config.yaml holds exactly the configuration that ran. An output folder
+that holds a run's outputs is refused unless --overwrite (which removes them first).
 
 Examples:
   scvo run ../shared/data/7scenes_redkitchen_0-499 --out runs/7scenes
@@ -31,8 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", help="output folder (default: scvo_runs/<sequence name>)")
     parser.add_argument("--checkpoint", metavar="CKPT", help="scvo checkpoint (DepthNet + PoseNet) for --depth net / --pose posenet|both")
     parser.add_argument("--depth", choices=("sensor", "net"), help="depth source (default: net with --checkpoint, else sensor)")
-    parser.add_argument("--pose", choices=("posenet", "align", "both"),
-                        help="initial pose and refinement (default: both with --depth net, else align)")
+    parser.add_argument("--pose", choices=("posenet", "align", "both", "flow"),
+                        help="initial pose and refinement (default: both with --depth net, else align); flow: optical "
+                             "flow + essential matrix / PnP, scale from DepthNet (vo.mono)")
     parser.add_argument("--aligner", choices=("direct", "open3d"), help="frame aligner (default direct, chosen by measurement)")
     parser.add_argument("--config", metavar="FILE.yaml", help="a VOConfig YAML (e.g. a previous run's config.yaml)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -45,13 +49,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-fusion", action="store_true", help="no TSDF map")
     parser.add_argument("--rerun", nargs="+", metavar="MODE", default=None,
                         help="rerun logging: save FILE.rrd | spawn | serve | off (default off)")
-    parser.add_argument("--device", help="torch device for the networks: cpu, cuda, auto (default cpu)")
+    parser.add_argument("--device", help="torch device for the networks: cpu, cuda, auto (default auto)")
     parser.add_argument("--threads", metavar="N", help="torch CPU threads (default: torch's)")
     parser.add_argument("--guess-intrinsics", action="store_true",
                         help="accept intrinsics guessed from a field of view when the sequence states none")
     parser.add_argument("--adapt-minutes", type=float, metavar="M",
                         help="monocular without --checkpoint: minutes of adaptation to this sequence before the VO "
                              "(default: scvo adapt's; 0 = the shipped model as is); the model goes to OUT/adapt")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the outputs of an earlier run in --out (they are removed first)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_sequence_arguments(parser)
 
@@ -72,31 +78,23 @@ def int_option(text: str | None, option: str, minimum: int = 1) -> int | None:
 
 
 def parse_overrides(items: list[str]) -> dict:
-    """["a.b=1", "c=true"] -> {"a.b": 1, "c": True} (values parsed as YAML scalars/lists)."""
-    import yaml
+    """``scvo.cli._common.parse_set_items``, the one --set parser (this name is kept for scvo adapt)."""
+    from scvo.cli._common import parse_set_items
 
-    from scvo.cli._common import OptionError
-
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise OptionError(f"--set: expected KEY=VALUE such as keyframes.max_rotation_deg=5, got {item!r}")
-        try:
-            out[key.strip()] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise OptionError(f"--set {key}: cannot parse the value {value!r}") from None
-    return out
+    return parse_set_items(items)
 
 
 def build_config(args: argparse.Namespace):
-    """VOConfig from defaults < --config < options < --set (not yet resolved against the sequence)."""
+    """(VOConfig from defaults < --config < options < --set, the dotted keys the user set), not yet
+    resolved against the sequence (``vo.config.resolve`` never overrides those keys)."""
     import dataclasses
 
-    from depth.config import apply_overrides
-    from vo.config import VOConfig, load_vo_config
+    from scvo.cli._common import check_device, parse_set_items
+    from scvo_base.config import apply_overrides
+    from vo.config import VOConfig, config_file_keys, load_vo_config
 
     cfg = load_vo_config(args.config) if args.config else VOConfig()
+    user_set = config_file_keys(args.config) if args.config else set()
     flags: dict = {}
     if args.depth is not None:
         flags["depth"] = args.depth
@@ -107,7 +105,7 @@ def build_config(args: argparse.Namespace):
     if args.checkpoint is not None:
         flags["net.checkpoint"] = str(args.checkpoint)
     if args.device is not None:
-        flags["net.device"] = args.device
+        flags["net.device"] = check_device(args.device)
     if args.threads is not None:
         flags["net.threads"] = int_option(args.threads, "--threads")
     if args.size is not None:
@@ -123,36 +121,25 @@ def build_config(args: argparse.Namespace):
         flags["use_masks"] = False
     if args.no_fusion:
         flags["fusion"] = False
-    flags.update(parse_overrides(args.overrides))
+    if args.guess_intrinsics:
+        flags["accept_guessed_intrinsics"] = True
+    flags.update(parse_set_items(args.overrides))  # non-finite values: refused by VOConfig
     cfg = apply_overrides(cfg, flags) if flags else dataclasses.replace(cfg)
-    return cfg  # monocular without --checkpoint: run() adapts a model (scvo.workflows)
+    return cfg, user_set | set(flags)
 
 
 def open_for_vo(path, cfg, args: argparse.Namespace):
-    """The sequence at the processing size, with a clear error when its intrinsics are only guessed."""
-    import warnings
-
-    from scvo.cli import CliError
+    """The sequence as the VO opens it (``vo.run_loop.open_for_vo``: processing size, no depth in
+    monocular mode, guessed intrinsics refused) with the sequence options given."""
     from scvo.cli._common import sequence_options
-    from sequences import GuessWarning, open_sequence
+    from vo.run_loop import open_for_vo as open_sequence_for_vo
 
     opts = sequence_options(args)
-    opts["size"] = tuple(cfg.size)
+    opts.pop("size", None)  # cfg.size (--size went into it)
     stride = int_option(args.stride, "--stride")
     if stride is not None:
         opts["stride"] = stride
-    if cfg.depth == "net" or (cfg.depth == "auto" and cfg.net.checkpoint is not None):
-        opts.setdefault("load_depth", False)  # monocular: the sensor's depth (if any) is not used
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", GuessWarning)
-        seq = open_sequence(path, **opts)
-    if seq.sensor.K_source.startswith("guess") and not args.guess_intrinsics:
-        raise CliError(
-            f"{path}: no intrinsics found (cam.txt, calib.txt, sequence.yaml); the VO needs them: pass "
-            "--intrinsics fx,fy,cx,cy (or a file with a 3x3 K), or --guess-intrinsics to accept a "
-            f"{seq.sensor.fov_deg:g} deg field-of-view guess"
-        )
-    return seq
+    return open_sequence_for_vo(path, cfg, **opts)
 
 
 def print_summary(result, out_dir) -> None:
@@ -176,8 +163,13 @@ def print_summary(result, out_dir) -> None:
             f"map: accuracy {mm['accuracy_mean_cm']:.2f} cm, completion {mm['completion_mean_cm']:.2f} cm, "
             f"mover contamination {100 * (mm['mover_fraction'] or 0):.2f} % of the map"
         )
+    from vo.report import stage_breakdown
+
+    if m.get("timings_ms"):
+        print(stage_breakdown(m["timings_ms"]))
     if result.interrupted:
-        print("interrupted: outputs hold what was processed")
+        by = f" by {result.signal}" if result.signal else ""
+        print(f"interrupted{by}: outputs hold what was processed")
     print(f"outputs in {out_dir}")
 
 
@@ -187,24 +179,42 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch/open3d load libgomp
     from pathlib import Path
 
-    from vo.pipeline import build_predictor, run_vo
+    from scvo.cli._common import check_output_file, require_checkpoint_path, require_sequence_path
+
+    require_sequence_path(args.sequence)  # answered before torch/open3d are imported
     from vo.rerun_log import parse_rerun_spec
 
     rerun = parse_rerun_spec(args.rerun)  # option errors before any work
-    cfg = build_config(args)
-    seq = open_for_vo(args.sequence, cfg, args)
+    if rerun[0] == "save":
+        check_output_file(rerun[1], "--rerun save")
+    from vo import outputs
+    from vo.run_loop import run_vo
+
+    cfg, user_set = build_config(args)
+    seq = open_for_vo(args.sequence, cfg, args)  # missing or guessed intrinsics: refused here
+    if args.checkpoint is not None:
+        require_checkpoint_path(args.checkpoint)  # before torch is imported
     out = Path(args.out) if args.out else Path("scvo_runs") / seq.name
+    outputs.check_out_dir(out, args.overwrite)  # an earlier run's outputs: refused before any work
     from scvo.cli._common import sequence_options
     from scvo.workflows import prepare_monocular
 
     # monocular: no --checkpoint -> adapt the shipped model to this sequence; the model's training size unless --size
     cfg, _, changed = prepare_monocular(args.sequence, out, cfg, seq.has_depth, minutes=args.adapt_minutes,
                                         sequence_options=sequence_options(args), size_given=args.size is not None,
-                                        progress=not args.quiet)
+                                        progress=not args.quiet, overwrite=args.overwrite)
     if changed:
+        user_set = set(user_set) | {"net.checkpoint", "size"}
         seq = open_for_vo(args.sequence, cfg, args)
-    cfg = cfg.resolve(seq.has_depth, str(args.sequence))
-    predictor = build_predictor(cfg)  # a bad checkpoint fails here, before any output is written
-    result = run_vo(seq, cfg, out, predictor=predictor, progress=not args.quiet, rerun=rerun)
+    result = run_vo(seq, cfg, out, progress=not args.quiet, rerun=rerun, user_set=user_set, overwrite=args.overwrite)
     print_summary(result, out)
-    return 130 if result.interrupted else 0
+    return exit_code(result)
+
+
+def exit_code(result) -> int:
+    """0; after an interrupt 128 + the signal (130 Ctrl-C, 143 SIGTERM), as the shell reports it."""
+    from vo.interrupt import EXIT_CODES
+
+    if not result.interrupted:
+        return 0
+    return EXIT_CODES.get(result.signal or "SIGINT", 130)

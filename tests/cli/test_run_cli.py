@@ -211,3 +211,134 @@ def test_monocular_on_a_real_video_with_a_random_checkpoint(shared_data, tmp_pat
     assert m["frames"] == 5 and m["mode"]["depth"] == "net" and "ate" not in m
     assert len(read_tum_trajectory(out / "trajectory.txt")) == 5
     assert (out / "trajectory.png").is_file()  # the estimate alone
+
+
+# --- configuration as it ran, output folders, signals, full disks (issues 12, 13) -------------------
+
+
+def test_help_states_the_library_defaults(capsys):
+    """Defaults the help text names are those of the dataclasses (and of vo.config.resolve's rules)."""
+    from vo.align import AlignerConfig
+    from vo.config import NetModeConfig, VOConfig, resolve
+
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"(default {NetModeConfig().device})" in text
+    assert f"(default {AlignerConfig().method}," in text
+    sensor = resolve(VOConfig(), has_sensor_depth=True)
+    mono = resolve(VOConfig(), has_sensor_depth=False, has_network=True)
+    assert f"(default: net with --checkpoint, else {sensor.depth})" in text and mono.depth == "net"
+    assert f"(default: {mono.pose} with --depth net, else {sensor.pose})" in text
+
+
+def test_nan_in_a_setting_is_refused(synth, tmp_path, capsys):
+    rc = main(["run", str(synth), "--out", str(tmp_path / "o"), "--quiet", "--set", "keyframes.max_rotation_deg=.nan"])
+    assert rc == 2
+    line = error_line(capsys)
+    assert line.startswith("scvo: error:") and "keyframes.max_rotation_deg" in line and "finite" in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_earlier_run_is_never_overwritten_without_overwrite(synth, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(synth), "--out", str(out), "--frames", "4", "--quiet"]) == 0
+    assert (out / "mesh.ply").is_file() and (out / "cloud.ply").is_file()
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+    # a second run into the same folder is refused, and touches nothing
+    assert main(["run", str(synth), "--out", str(out), "--frames", "6", "--quiet", "--no-fusion"]) == 2
+    line = error_line(capsys)
+    assert str(out) in line and "--overwrite" in line and "trajectory.txt" in line
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # --overwrite removes the earlier outputs first: no mesh of the first run beside the second
+    assert main(["run", str(synth), "--out", str(out), "--frames", "6", "--quiet", "--no-fusion", "--overwrite"]) == 0
+    assert not (out / "mesh.ply").exists() and not (out / "cloud.ply").exists()
+    assert json.loads((out / "metrics.json").read_text())["frames"] == 6
+    assert len(read_tum_trajectory(out / "trajectory.txt")) == 6
+
+
+def test_monocular_config_yaml_is_what_ran_and_keeps_what_the_user_set(synth, tmp_path):
+    import torch
+
+    from depth import ModelConfig
+    from depth.checkpoint import save_checkpoint
+    from depth.depth_net import DepthNet
+    from depth.pose_net import PoseNet
+    from vo.config import load_vo_config
+
+    torch.manual_seed(0)
+    mc = ModelConfig(width=64, height=64, num_scales=1, min_depth=0.2, max_depth=40.0)
+    ckpt = save_checkpoint(tmp_path / "rand.ckpt", DepthNet(mc), PoseNet(mc))
+    out = tmp_path / "run"
+    assert main(["run", str(synth), "--checkpoint", str(ckpt), "--out", str(out), "--frames", "3", "--quiet",
+                 "--threads", "1", "--no-fusion", "--set", "align.direct.max_geometric_median=0.05"]) == 0
+    cfg = load_vo_config(out / "config.yaml")
+    assert cfg.depth == "net" and cfg.graph.use_sim3 and cfg.eval.align == "sim3"
+    assert cfg.align.direct.max_geometric_median == 0.05  # the user's value, not the mode's 0.08
+    assert cfg.align.direct.max_depth == cfg.mask.max_depth == 40.0  # the checkpoint's depth range
+    assert json.loads((out / "metrics.json").read_text())["mode"]["pose_graph"] == "sim3"
+
+
+def _run_and_signal(synth, out, sig):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "scvo", "run", str(synth), "--out", str(out), "--quiet"],
+                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    traj = out / "trajectory.txt"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if traj.is_file() and len(traj.read_text().splitlines()) >= 2 + 8:
+            break
+        if proc.poll() is not None:
+            pytest.fail(f"scvo run ended before the signal: {proc.communicate()}")
+        time.sleep(0.1)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    return proc.returncode, stdout, stderr
+
+
+def test_sigterm_is_treated_like_ctrl_c_and_exits_143(synth, tmp_path):
+    out = tmp_path / "run"
+    rc, stdout, stderr = _run_and_signal(synth, out, signal.SIGTERM)
+    assert rc == 143, stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interrupted"] is True and m["interrupted_by"] == "SIGTERM" and 8 <= m["frames"] < 40
+    assert len(read_tum_trajectory(out / "trajectory.txt")) == m["frames"]
+    assert len(read_tum_trajectory(out / "keyframes.txt")) == m["keyframes"] >= 1
+    assert len(json.loads((out / "graph.json").read_text())["keyframes"]) == m["keyframes"]
+    for name in ("mesh.ply", "cloud.ply", "config.yaml"):
+        assert (out / name).stat().st_size > 0, name
+    assert "interrupted by SIGTERM" in stdout and "Traceback" not in stderr
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 64 KiB tmpfs (root only): room for the config and the live trajectory, not for the map."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)], capture_output=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {r.stderr.decode().strip() or r.returncode}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def test_a_full_disk_is_one_error_line_and_leaves_no_truncated_output(synth, small_disk):
+    out = small_disk / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.run([sys.executable, "-m", "scvo", "run", str(synth), "--out", str(out), "--frames", "20", "--quiet"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    err = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2, proc.stderr
+    assert len(err) == 1 and err[0].startswith("scvo: error:") and "no space left on device" in err[0], err
+    names = sorted(p.name for p in out.iterdir())
+    assert "metrics.json" not in names  # the run did not finish: no metrics that look complete
+    assert not [n for n in names if ".partial" in n or n.endswith(".tmp")], names
+    assert "mesh.ply" not in names and "cloud.ply" not in names, names
+    # what is there is complete: the configuration and a valid (live or final) trajectory
+    from vo.config import load_vo_config
+
+    load_vo_config(out / "config.yaml")
+    assert len(read_tum_trajectory(out / "trajectory.txt")) == 20
