@@ -244,8 +244,8 @@ def test_an_earlier_run_is_never_overwritten_without_overwrite(synth, tmp_path, 
     out = tmp_path / "run"
     assert main(["run", str(synth), "--out", str(out), "--frames", "4", "--quiet"]) == 0
     assert (out / "mesh.ply").is_file() and (out / "cloud.ply").is_file()
+    assert "ms per frame by stage: " in capsys.readouterr().out  # the per-stage breakdown (issue 11)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    capsys.readouterr()
     # a second run into the same folder is refused, and touches nothing
     assert main(["run", str(synth), "--out", str(out), "--frames", "6", "--quiet", "--no-fusion"]) == 2
     line = error_line(capsys)

@@ -232,3 +232,28 @@ def test_real_7scenes_slice(shared_data, tmp_path):
     # drift over 10 frames (the GT jitters at the mm level frame to frame)
     ev = evaluate_trajectory(read_tum_trajectory(tmp_path / "trajectory.txt"), seq.ground_truth, rpe_delta=10)
     assert ev.rpe_trans.rmse < 0.02 and ev.rpe_rot_deg.rmse < 1.0
+
+
+def test_final_fusion_runs_on_its_own_from_a_finished_run(synth, masked_run):
+    """vo.fuse_keyframes rebuilds the map from the run's keyframe records, the optimised keyframe
+    poses as written (keyframes.txt, graph.json scales) and the sequence's frames: the mesh.ply the
+    run wrote, up to the poses' text precision."""
+    import open3d as o3d
+
+    from vo import fuse_keyframes
+    from vo.config import VOConfig
+
+    result, out = masked_run
+    seq = open_sequence(synth)
+    kfs = read_tum_trajectory(out / "keyframes.txt")
+    graph = json.loads((out / "graph.json").read_text())
+    poses = {r.kf_id: T for r, T in zip(result.keyframes, kfs.T_world_cam)}
+    scales = {k["id"]: k["scale"] for k in graph["keyframes"]}
+    frames = {r.kf_id: seq[r.frame_index] for r in result.keyframes}
+    mesh, fusion, n = fuse_keyframes(result.keyframes, poses, scales, seq[0].K,
+                                     lambda i: (frames[i].image, frames[i].depth), VOConfig().tsdf)
+    written = o3d.io.read_triangle_mesh(str(out / "mesh.ply"))
+    assert n == len(result.keyframes) == result.metrics["fused_keyframes"]
+    assert len(mesh.triangles) == pytest.approx(len(written.triangles), rel=0.01)
+    a, b = np.asarray(mesh.vertices), np.asarray(written.vertices)
+    assert np.allclose(a.mean(0), b.mean(0), atol=1e-3) and np.allclose(a.min(0), b.min(0), atol=0.02)
