@@ -1,24 +1,24 @@
-"""CPU latency and peak memory of DepthNet and PoseNet, eager vs the inference rewrites.
+"""CPU latency of DepthNet and PoseNet: scvo's inference rewrites against the plain reference networks
+(benches/reference: sc_depth_pl-style eager float32 NCHW modules with separate BatchNorm and
+ReflectionPad2d layers), as same-run ratios.
 
-    .venv/bin/python benches/bench_depth.py                 # 320x256, 416x128, 640x192; batch 1, 4
-    .venv/bin/python benches/bench_depth.py --sizes 320x256 --batches 1 --compile
+    .venv/bin/python benches/bench_depth.py                 # 320x256, batch 1, interleaved, 2 threads
+    .venv/bin/python benches/bench_depth.py --sizes 320x256,416x128 --batches 1,4 --variants reference,eager,fused_cl,bf16
+    .venv/bin/python benches/bench_depth.py --isolated      # one subprocess per variant, with peak RSS
 
-Variants: eager (plain eval model), channels_last, fused (conv+BN folded), fused_cl (both: the
-DepthPredictor default), bf16 (fused_cl under bfloat16 autocast: uses AMX / AVX512-BF16 where the
-CPU has them; not bit-exact, ~0.3 % mean depth difference), onnxruntime (the `scvo export` graph),
-compile (torch.compile of fused_cl; opt-in, ~40 s of compilation per shape), and predictor /
-predictor_ort (DepthPredictor end to end on 640x480 uint8 frames: resize in, network, resize out;
+Variants: reference (benches.reference.RefDepthNet / RefPoseNet with the same weights), eager (plain
+eval scvo model), channels_last, fused (conv+BN folded), fused_cl (both: the DepthPredictor default),
+bf16 (fused_cl under bfloat16 autocast: fast only with AMX / AVX512-BF16; not bit-exact), onnxruntime
+(the `scvo export` graph), compile (torch.compile of fused_cl; opt-in, slow to compile), and predictor
+/ predictor_ort (DepthPredictor end to end on 640x480 uint8 frames: resize in, network, resize out;
 fp32; torch fused_cl / onnxruntime backend).
 
-By default each (network, variant) runs in a fresh subprocess with ``torch.set_num_threads(threads)`` (ORT:
-intra_op_num_threads); shapes run from the smallest to the largest input, so the process's max RSS
-after a shape (``resource.getrusage``) is that shape's peak. Latency: median over ``--runs`` timed
-calls after ``--warmup`` calls (and the minimum, the figure least disturbed by other processes),
-reported per frame (batch latency / batch). ``--interleave`` instead times all variants round-robin
-in one process, so that load from other processes hits them alike (fair ratios on a shared
-machine; no peak memory then). Random init weights:
-speed does not depend on the values. On a shared machine the figures are noisy: rerun and compare
-ratios measured in the same run.
+By default all variants are timed round-robin in one process (``--interleave``, on), so that load
+from other processes hits them alike: fair ratios on a shared machine; medians over ``--runs``
+rounds after ``--warmup``, per frame (batch latency / batch), wall and process CPU time. The depth
+difference of each variant against the reference (mean relative, same input) is printed too.
+``--isolated`` instead runs each (network, variant) in a fresh subprocess and also reports the
+process's peak RSS per shape. Random init weights: speed does not depend on the values.
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-VARIANTS = ("eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "compile", "predictor",
+VARIANTS = ("reference", "eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "compile", "predictor",
             "predictor_ort")
-DEFAULT_VARIANTS = ("eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "predictor", "predictor_ort")
+DEFAULT_VARIANTS = ("reference", "eager", "fused_cl", "predictor")
 
 
 def _rss_mib() -> float:
@@ -95,7 +95,11 @@ def _make_call(net, net_name: str, variant: str, cfg, batch: int, threads: int):
         return lambda: pred.predict_poses(frames, frames[::-1])
 
     ctx = contextlib.nullcontext
-    if variant == "eager":
+    if variant == "reference":
+        from benches.reference import RefDepthNet, RefPoseNet, load_scvo_weights
+
+        model = load_scvo_weights(RefDepthNet(cfg.num_scales) if net_name == "depth" else RefPoseNet(), net).eval()
+    elif variant == "eager":
         model = net
     elif variant == "channels_last":
         model = to_channels_last(copy.deepcopy(net))
@@ -155,37 +159,60 @@ def worker(net_name: str, variant: str, shapes: list, threads: int, warmup: int,
         }), flush=True)
 
 
+def _depth_of(out):
+    """The depth tensor of a depth call's output (module, ORT) or None (predictor: another input)."""
+    import numpy as np
+    import torch
+
+    if isinstance(out, torch.Tensor):
+        return out.detach().float()
+    if isinstance(out, list) and out and isinstance(out[0], np.ndarray):  # onnxruntime: [depth, descriptor]
+        return torch.from_numpy(out[0]).float()
+    return None
+
+
 def interleaved(nets: list, variants: list, shapes: list, threads: int, warmup: int, runs: int) -> list:
-    """All variants in one process, timed round-robin, so each sees the same load from other
-    processes (fair ratios on a busy machine). No per-variant peak memory in this mode."""
+    """All (network, variant) calls of a shape in one process, timed round-robin, so each sees the
+    same load from other processes (fair ratios on a busy machine). No per-variant peak memory."""
     _setup(threads)
     rows = []
     for w, h, batch in shapes:
+        calls, first, depth_diff = {}, {}, {}
         for net_name in nets:
             net, cfg = _build(net_name, w, h)
-            calls, first = {}, {}
+            ref_depth = None
             for v in variants:
-                calls[v] = _make_call(net, net_name, v, cfg, batch, threads)
+                call = calls[(net_name, v)] = _make_call(net, net_name, v, cfg, batch, threads)
                 t0 = time.perf_counter()
-                calls[v]()
-                first[v] = time.perf_counter() - t0
+                out = call()
+                first[(net_name, v)] = time.perf_counter() - t0
+                d = _depth_of(out) if net_name == "depth" else None
+                if d is not None and v == "reference":
+                    ref_depth = d
+                elif d is not None and ref_depth is not None and d.shape == ref_depth.shape:
+                    depth_diff[v] = float(((d - ref_depth).abs() / ref_depth).mean())
                 for _ in range(warmup):
-                    calls[v]()
-            times = {v: [] for v in variants}
-            for _ in range(runs):
-                for v in variants:
-                    t0 = time.perf_counter()
-                    calls[v]()
-                    times[v].append(time.perf_counter() - t0)
-            for v in variants:
-                t = sorted(times[v])
-                ms, ms_min = 1000 * t[len(t) // 2], 1000 * t[0]
-                rows.append({
-                    "net": net_name, "variant": v, "w": w, "h": h, "batch": batch,
-                    "ms_per_frame": ms / batch, "ms_per_batch": ms, "min_ms_per_frame": ms_min / batch,
-                    "first_call_s": first[v], "peak_rss_mib": float("nan"), "base_rss_mib": float("nan"),
-                })
-            print(f"  done {net_name} {w}x{h} batch {batch}", file=sys.stderr, flush=True)
+                    call()
+        times = {k: [] for k in calls}
+        cpu = {k: [] for k in calls}
+        keys = list(calls)
+        for r in range(runs):
+            for k in keys[r % len(keys):] + keys[:r % len(keys)]:  # rotate: nobody always goes first
+                t0, c0 = time.perf_counter(), time.process_time()
+                calls[k]()
+                times[k].append(time.perf_counter() - t0)
+                cpu[k].append(time.process_time() - c0)
+        for (net_name, v) in keys:
+            t, c = sorted(times[(net_name, v)]), sorted(cpu[(net_name, v)])
+            ms, ms_min, cpu_ms = 1000 * t[len(t) // 2], 1000 * t[0], 1000 * c[len(c) // 2]
+            rows.append({
+                "net": net_name, "variant": v, "w": w, "h": h, "batch": batch,
+                "ms_per_frame": ms / batch, "ms_per_batch": ms, "min_ms_per_frame": ms_min / batch,
+                "cpu_ms_per_frame": cpu_ms / batch, "first_call_s": first[(net_name, v)],
+                "peak_rss_mib": float("nan"), "base_rss_mib": float("nan"),
+                "depth_rel_diff": depth_diff.get(v, float("nan")) if net_name == "depth" else float("nan"),
+            })
+        print(f"  done {w}x{h} batch {batch}", file=sys.stderr, flush=True)
     return rows
 
 
@@ -196,8 +223,8 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", default="320x256,416x128,640x192", help="comma-separated WxH list")
-    ap.add_argument("--batches", default="1,4", help="comma-separated batch sizes")
+    ap.add_argument("--sizes", default="320x256", help="comma-separated WxH list")
+    ap.add_argument("--batches", default="1", help="comma-separated batch sizes")
     ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS), help=f"subset of {','.join(VARIANTS)}")
     ap.add_argument("--compile", action="store_true", help="add the torch.compile variant (slow to compile)")
     ap.add_argument("--nets", default="depth,pose")
@@ -205,11 +232,11 @@ def main() -> int:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--json", metavar="FILE", help="also write all rows as JSON")
-    ap.add_argument("--omp-wait-policy", choices=("inherit", "PASSIVE", "ACTIVE"), default="inherit",
+    ap.add_argument("--omp-wait-policy", choices=("inherit", "PASSIVE", "ACTIVE"), default="PASSIVE",
                     help="OMP_WAIT_POLICY for torch's OpenMP threads (PASSIVE: no spinning; far faster when "
                          "other processes compete for the cores)")
-    ap.add_argument("--interleave", action="store_true",
-                    help="time all variants round-robin in one process (fair ratios under load; no peak memory)")
+    ap.add_argument("--isolated", action="store_true",
+                    help="one fresh subprocess per (network, variant), with its peak RSS (default: interleaved in one process)")
     ap.add_argument("--worker", nargs=3, metavar=("NET", "VARIANT", "SHAPES"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -236,7 +263,7 @@ def main() -> int:
     if args.omp_wait_policy != "inherit":  # before torch is imported here or in a worker
         os.environ["OMP_WAIT_POLICY"] = args.omp_wait_policy
     print(f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset: libgomp default, spinning)')}", file=sys.stderr)
-    if args.interleave:
+    if not args.isolated:
         rows = interleaved(args.nets.split(","), variants, shapes, args.threads, args.warmup, args.runs)
         jobs = []
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
@@ -249,28 +276,40 @@ def main() -> int:
             continue
         rows += [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
 
-    print(f"\nper-frame latency, median of {args.runs} runs, {args.threads} threads, "
-          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')} (ratio = eager / variant; >1 is faster)")
-    eager = {(r["net"], r["w"], r["h"], r["batch"]): r["ms_per_frame"] for r in rows if r["variant"] == "eager"}
-    print(f"{'net':5} {'size':>8} {'batch':>5} {'variant':>13} {'ms/frame':>9} {'x eager':>8} {'min ms':>7} "
-          f"{'peak RSS MiB':>12} {'1st call s':>10}")
+    mode = "isolated subprocesses" if args.isolated else "interleaved in one process"
+    print(f"\nper-frame latency, median of {args.runs} runs ({mode}), {args.threads} threads, "
+          f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, load average {os.getloadavg()[0]:.1f} "
+          f"(x ref = variant / reference; < 1 is faster)")
+    ref = {(r["net"], r["w"], r["h"], r["batch"]): r for r in rows if r["variant"] == "reference"}
+    print(f"{'net':5} {'size':>8} {'batch':>5} {'variant':>13} {'ms/frame':>9} {'x ref':>6} {'min ms':>7} "
+          f"{'CPU ms':>7} {'CPU x ref':>9} {'depth vs ref':>12} {'peak RSS MiB':>12} {'1st call s':>10}")
+    nan = float("nan")
     for r in sorted(rows, key=lambda r: (r["net"], r["w"] * r["h"], r["batch"], VARIANTS.index(r["variant"]))):
-        key = (r["net"], r["w"], r["h"], r["batch"])
-        ratio = eager.get(key, float("nan")) / r["ms_per_frame"]
+        base = ref.get((r["net"], r["w"], r["h"], r["batch"]))
+        ratio = r["ms_per_frame"] / base["ms_per_frame"] if base else nan
+        cpu_ms = r.get("cpu_ms_per_frame", nan)
+        cratio = cpu_ms / base.get("cpu_ms_per_frame", nan) if base else nan
+        diff = r.get("depth_rel_diff", nan)
         size = f"{r['w']}x{r['h']}"
-        print(f"{r['net']:5} {size:>8} {r['batch']:>5} {r['variant']:>13} {r['ms_per_frame']:9.1f} {ratio:8.2f} "
-              f"{r['min_ms_per_frame']:7.1f} {r['peak_rss_mib']:12.0f} {r['first_call_s']:10.2f}")
+        print(f"{r['net']:5} {size:>8} {r['batch']:>5} {r['variant']:>13} {r['ms_per_frame']:9.1f} {ratio:6.2f} "
+              f"{r['min_ms_per_frame']:7.1f} {cpu_ms:7.1f} {cratio:9.2f} {100 * diff:11.4f}% "
+              f"{r['peak_rss_mib']:12.0f} {r['first_call_s']:10.2f}")
 
-    print("\nDepthNet + PoseNet per frame at 320x256 (target < 60 ms on 2 cores):")
-    for batch in batches:
-        for variant in variants:
-            d = [r for r in rows if (r["net"], r["variant"], r["w"], r["h"], r["batch"]) == ("depth", variant, 320, 256, batch)]
-            p = [r for r in rows if (r["net"], r["variant"], r["w"], r["h"], r["batch"]) == ("pose", variant, 320, 256, batch)]
-            if d and p:
-                total = d[0]["ms_per_frame"] + p[0]["ms_per_frame"]
-                best = d[0]["min_ms_per_frame"] + p[0]["min_ms_per_frame"]
-                print(f"  batch {batch} {variant:>13}: median {total:6.1f} ms, min {best:6.1f} ms "
-                      f"({'meets' if total < 60 else 'misses'} the target at the median)")
+    print("\nDepthNet + PoseNet per frame (target: <= 0.45x the reference):")
+    for (w, h) in sizes:
+        for batch in batches:
+            pick = {(r["net"], r["variant"]): r for r in rows if (r["w"], r["h"], r["batch"]) == (w, h, batch)}
+            if ("depth", "reference") not in pick or ("pose", "reference") not in pick:
+                continue
+            base = pick[("depth", "reference")]["ms_per_frame"] + pick[("pose", "reference")]["ms_per_frame"]
+            cbase = pick[("depth", "reference")].get("cpu_ms_per_frame", nan) + pick[("pose", "reference")].get("cpu_ms_per_frame", nan)
+            for variant in variants:
+                d, p = pick.get(("depth", variant)), pick.get(("pose", variant))
+                if d and p:
+                    total = d["ms_per_frame"] + p["ms_per_frame"]
+                    ctotal = d.get("cpu_ms_per_frame", nan) + p.get("cpu_ms_per_frame", nan)
+                    print(f"  {w}x{h} batch {batch} {variant:>13}: {total:7.1f} ms = {total / base:.2f}x reference "
+                          f"(CPU time {ctotal / cbase:.2f}x){'  <- meets the target' if total / base <= 0.45 else ''}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0

@@ -120,6 +120,39 @@ def main() -> int:
         base = base or (wall, cpu)
         print(f"  {name:42s} {wall:8.1f} ms   {cpu:8.1f} ms   x{wall / base[0]:4.2f} (cpu x{cpu / base[1]:4.2f}) of V1")
 
+    # scvo's objective against the plain reference (benches/reference), interleaved run by run
+    from benches.reference import reference_objective
+
+    def ref_step(cfg):
+        def run():
+            for t in leaves:
+                t.grad = None
+            total, _ = reference_objective(
+                tgt, refs, K, depth_tgt, depth_refs, [g.pose_vec_to_mat(v) for v in vecs],
+                [g.pose_vec_to_mat(v) for v in vecs_inv], pseudo if cfg.mode == "v3" else None, cfg,
+                torch.Generator().manual_seed(1),
+            )
+            total.backward()
+        return run
+
+    print("scvo objective vs the plain reference objective (benches/reference), interleaved, forward + backward")
+    for mode in ("v3", "v1"):
+        cfg = LossConfig(mode=mode)
+        fns = {"scvo": step(cfg), "reference": ref_step(cfg)}
+        res = {k: ([], []) for k in fns}
+        for fn in fns.values():
+            for _ in range(args.warmup):
+                fn()
+        for _ in range(args.runs):
+            for k, fn in fns.items():
+                t, c = time.perf_counter(), time.process_time()
+                fn()
+                res[k][0].append(1000 * (time.perf_counter() - t))
+                res[k][1].append(1000 * (time.process_time() - c))
+        (sw, sc), (rw, rc) = ((statistics.median(a), statistics.median(b)) for a, b in res.values())
+        print(f"  {mode.upper()}: scvo {sw:8.1f} ms (cpu {sc:8.1f}), reference {rw:8.1f} ms (cpu {rc:8.1f}): "
+              f"scvo / reference = {sw / rw:.2f} wall, {sc / rc:.2f} cpu")
+
     print("parts of V3 (forward + backward where there is a gradient)")
     cfg = LossConfig()
     T = [g.pose_vec_to_mat(v.detach()) for v in vecs]

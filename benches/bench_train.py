@@ -1,22 +1,27 @@
-"""Training speed and memory on CPU: iterations/s, peak RSS, the data loader's share; V1 vs V3.
+"""Training step time on CPU against the plain reference implementation (benches/reference), as
+same-run ratios: scvo's trainer step vs an sc_depth_pl-style eager float32 step on the same batches.
 
-Each configuration runs in its own subprocess (so max RSS is its own), on a synthetic sequence
-written once by the synthetic generator (V3 reads its simulated pseudo-depth; V1 loads none). A step
-is the trainer's own ``_step`` (forward, objective, backward, fused Adam); the loader wait is the
-time spent in ``next(loader)`` before each step.
+    .venv/bin/python benches/bench_train.py                      # V3, 320x256, batch 4, 2 threads
+    .venv/bin/python benches/bench_train.py --modes v1 v3 --variants scvo scvo_nchw reference --steps 5
 
-    .venv/bin/python benches/bench_train.py                      # 320x256, batch 4, 2 threads
-    .venv/bin/python benches/bench_train.py --size 160x128 --steps 20 --modes v3 --reductions sample batch
-
-Timings on a shared machine are noisy: run it when the machine is quiet, and compare rows of one run.
+Variants (all in one process, timed round-robin on the same batch, so load from other processes hits
+them alike; medians):
+- ``scvo``: ``Trainer._step`` with the defaults (channels-last on CPU, float32, per-sample reduction);
+- ``scvo_nchw``: the same with ``optim.channels_last=False`` (what channels-last buys);
+- ``scvo_batch``: ``optim.loss_reduction=batch`` (one objective call for the batch, as sc_depth_pl);
+- ``scvo_bf16``: ``optim.cpu_precision=bfloat16`` (emulated, and slow, on CPUs without AMX / AVX512-BF16);
+- ``reference``: ``benches.reference.ReferenceTrainer`` (separate network calls per frame, per-pair
+  warps, plain SSIM, ``torch.optim.Adam`` defaults) starting from the same weights.
+A step is forward, objective, backward and Adam; the batch is loaded (0 workers) before the timer.
+Data: a synthetic sequence written by the synthetic generator (V3 reads its simulated pseudo-depth).
+On a shared machine the absolute times are noisy: read the ratios, and the load average printed.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import subprocess
+import statistics
 import sys
 import tempfile
 import time
@@ -26,48 +31,85 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # spinning OpenMP threads s
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+VARIANTS = {
+    "scvo": {},
+    "scvo_nchw": {"optim.channels_last": False},
+    "scvo_batch": {"optim.loss_reduction": "batch"},
+    "scvo_bf16": {"optim.cpu_precision": "bfloat16"},
+    "reference": None,
+}
 
-def _one(args) -> dict:
-    import resource
 
-    import torch
-
+def _trainer(seq: Path, tmp: Path, mode: str, name: str, args):
     from training.config import resolve_config
     from training.trainer import Trainer
 
-    torch.set_num_threads(args.threads)
     w, h = args.size
     over = {
-        "out_dir": args.out, "data.sequences": [args.seq], "size": (w, h), "data.cache_dir": args.cache,
-        "data.num_workers": args.workers, "data.static_filter.measure": "none", "data.val_split": "none",
-        "loss.mode": args.mode, "optim.loss_reduction": args.reduction, "optim.batch_size": args.batch,
-        "optim.iterations": 10**6, "optim.device": "cpu", "optim.threads": args.threads, "log.progress": False,
+        "out_dir": str(tmp / f"run_{mode}_{name}"), "data.sequences": [str(seq)], "size": (w, h),
+        "data.cache_dir": str(tmp / "cache"), "data.num_workers": 0, "data.static_filter.measure": "none",
+        "data.val_split": "none", "loss.mode": mode, "optim.batch_size": args.batch, "optim.iterations": 10**6,
+        "optim.device": "cpu", "optim.threads": args.threads, "optim.val_every": 0, "log.progress": False,
     }
-    if args.mode == "v3":
+    if mode == "v3":
         over.update({"data.pseudo_depth.teacher": "synthetic", "data.pseudo_depth.compute_missing": True})
-    trainer = Trainer(resolve_config(overrides=over))
-    loader_iter = iter(trainer.train_loader)
-    wait, step = [], []
+    over.update(VARIANTS[name] or {})
+    return Trainer(resolve_config(overrides=over))
+
+
+def bench_mode(seq: Path, tmp: Path, mode: str, args) -> dict:
+    import torch
+
+    from benches.reference import ReferenceTrainer
+
+    steps: dict[str, callable] = {}
+    first = None
+    for name in args.variants:
+        if name == "reference":
+            continue
+        trainer = _trainer(seq, tmp, mode, name, args)
+        first = first or trainer
+
+        def run(batch, t=trainer):
+            t._step(batch, 0)
+            t.iteration += 1
+
+        steps[name] = run
+    if first is None:  # reference alone: a trainer still provides the data and the starting weights
+        first = _trainer(seq, tmp, mode, "scvo", args)
+    if "reference" in args.variants:
+        ref = ReferenceTrainer(first.cfg.loss, lr=first.cfg.optim.lr, from_scvo=(first.depth_net, first.pose_net))
+        steps["reference"] = lambda batch: ref.step(batch)
+    torch.set_num_threads(args.threads)
+
+    loader = iter(first.train_loader)
+
+    def next_batch():
+        nonlocal loader
+        try:
+            return next(loader)
+        except StopIteration:
+            loader = iter(first.train_loader)
+            return next(loader)
+
+    times = {n: [] for n in steps}
+    cpu = {n: [] for n in steps}  # process CPU time (all threads): steadier than wall time under load
+    load_s = []
+    order = list(steps)
     for k in range(args.warmup + args.steps):
         t0 = time.perf_counter()
-        try:
-            batch = next(loader_iter)
-        except StopIteration:
-            loader_iter = iter(trainer.train_loader)
-            batch = next(loader_iter)
-        t1 = time.perf_counter()
-        trainer._step(batch, 0)
-        trainer.iteration += 1
-        t2 = time.perf_counter()
-        if k >= args.warmup:
-            wait.append(t1 - t0)
-            step.append(t2 - t1)
-    total = sum(wait) + sum(step)
-    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {"mode": args.mode, "reduction": args.reduction, "workers": args.workers, "size": f"{w}x{h}",
-            "batch": args.batch, "threads": args.threads, "steps": args.steps, "it_per_s": args.steps / total,
-            "step_s": sum(step) / len(step), "loader_wait_s": sum(wait) / len(wait),
-            "loader_share": sum(wait) / total, "max_rss_mb": rss_mb}
+        batch = next_batch()
+        load_s.append(time.perf_counter() - t0)
+        # rotate the order each round, so no variant always runs first after the loader
+        for name in order[k % len(order):] + order[:k % len(order)]:
+            t0, c0 = time.perf_counter(), time.process_time()
+            steps[name](batch)
+            if k >= args.warmup:
+                times[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.process_time() - c0)
+        print(f"  {mode} round {k + 1}/{args.warmup + args.steps}: "
+              + ", ".join(f"{n} {times[n][-1]:.2f} s" for n in order if times[n]), file=sys.stderr, flush=True)
+    return {"times": times, "cpu": cpu, "load_s": statistics.median(load_s)}
 
 
 def main() -> None:
@@ -75,60 +117,41 @@ def main() -> None:
     p.add_argument("--size", default="320x256")
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--steps", type=int, default=10)
-    p.add_argument("--warmup", type=int, default=2)
-    p.add_argument("--modes", nargs="+", default=["v1", "v3"])
-    p.add_argument("--reductions", nargs="+", default=["sample"])
-    p.add_argument("--workers", nargs="+", type=int, default=[2])
-    p.add_argument("--_child", action="store_true", help=argparse.SUPPRESS)
-    p.add_argument("--mode", help=argparse.SUPPRESS)
-    p.add_argument("--reduction", help=argparse.SUPPRESS)
-    p.add_argument("--seq", help=argparse.SUPPRESS)
-    p.add_argument("--cache", help=argparse.SUPPRESS)
-    p.add_argument("--out", help=argparse.SUPPRESS)
-    p.add_argument("--worker-count", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--steps", type=int, default=5, help="timed rounds (each runs every variant once)")
+    p.add_argument("--warmup", type=int, default=1)
+    p.add_argument("--modes", nargs="+", default=["v3"], choices=("v1", "v3"))
+    p.add_argument("--variants", nargs="+", default=["scvo", "scvo_nchw", "reference"], choices=tuple(VARIANTS))
     args = p.parse_args()
     from scvo.cli._common import parse_size
-
-    args.size = parse_size(args.size)
-    if args._child:
-        args.workers = args.worker_count
-        print(json.dumps(_one(args)))
-        return
-
     from sequences.synth import SynthConfig, generate_sequence
 
+    args.size = parse_size(args.size)
+    w, h = args.size
+    load0 = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="bench_train_") as tmp:
         tmp = Path(tmp)
-        w, h = args.size
         seq = tmp / "synth"
         # frames a little larger than the training size, as real data would be
         generate_sequence(seq, SynthConfig(frames=40, width=int(w * 1.25), height=int(h * 1.25), movers=2, seed=0),
                           progress=False)
-        rows = []
-        for mode in args.modes:
-            for reduction in args.reductions:
-                for workers in args.workers:
-                    cmd = [sys.executable, __file__, "--_child", "--mode", mode, "--reduction", reduction,
-                           "--worker-count", str(workers), "--size", f"{w}x{h}", "--batch", str(args.batch),
-                           "--threads", str(args.threads), "--steps", str(args.steps), "--warmup", str(args.warmup),
-                           "--seq", str(seq), "--cache", str(tmp / "cache"), "--out", str(tmp / f"run_{len(rows)}")]
-                    out = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
-                    if out.returncode:
-                        raise SystemExit(out.stderr[-4000:])
-                    rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-    print(f"CPU training step, {args.size[0]}x{args.size[1]}, batch {args.batch}, {args.threads} threads, "
-          f"{args.steps} steps after {args.warmup} warm-up (os.cpu_count() = {os.cpu_count()})")
-    print(f"{'mode':<5} {'reduction':<9} {'workers':>7} {'it/s':>7} {'step s':>7} {'loader s':>8} {'loader %':>8} {'max RSS MB':>10}")
-    for r in rows:
-        print(f"{r['mode']:<5} {r['reduction']:<9} {r['workers']:>7} {r['it_per_s']:7.3f} {r['step_s']:7.3f} "
-              f"{r['loader_wait_s']:8.4f} {100 * r['loader_share']:7.1f}% {r['max_rss_mb']:10.0f}")
-    by = {(r["mode"], r["reduction"], r["workers"]): r for r in rows}
-    for red in args.reductions:
-        for wk in args.workers:
-            if ("v1", red, wk) in by and ("v3", red, wk) in by:
-                ratio = by[("v1", red, wk)]["it_per_s"] / by[("v3", red, wk)]["it_per_s"]
-                print(f"V3 step costs {ratio:.2f}x a V1 step ({red}, {wk} workers)")
+        results = {mode: bench_mode(seq, tmp, mode, args) for mode in args.modes}
+    load1 = os.getloadavg()
+    print(f"\nCPU training step, {w}x{h}, batch {args.batch}, {args.threads} threads, median of {args.steps} "
+          f"interleaved rounds after {args.warmup} warm-up (os.cpu_count() = {os.cpu_count()}, "
+          f"load average {load0[0]:.1f} before / {load1[0]:.1f} after)")
+    print(f"{'mode':<5} {'variant':<11} {'step s':>7} {'min s':>7} {'x reference':>11} {'CPU s':>7} {'CPU x ref':>9}")
+    for mode, res in results.items():
+        med = {n: statistics.median(t) for n, t in res["times"].items()}
+        cmed = {n: statistics.median(t) for n, t in res["cpu"].items()}
+        for name, m in med.items():
+            ratio = m / med["reference"] if "reference" in med else float("nan")
+            cratio = cmed[name] / cmed["reference"] if "reference" in cmed else float("nan")
+            print(f"{mode:<5} {name:<11} {m:7.2f} {min(res['times'][name]):7.2f} {ratio:11.2f} {cmed[name]:7.2f} {cratio:9.2f}")
+        print(f"{mode:<5} (batch load, 0 workers: {res['load_s']:.3f} s, not in the step times)")
+        if "scvo" in med and "reference" in med:
+            r, rc = med["scvo"] / med["reference"], cmed["scvo"] / cmed["reference"]
+            print(f"{mode.upper()} training step: scvo / reference = {r:.2f} wall, {rc:.2f} CPU time "
+                  f"({'meets' if r <= 0.5 else 'misses'} the <= 0.5 target)")
 
 
 if __name__ == "__main__":
