@@ -23,12 +23,21 @@ Speed. Semi-dense selection (DSO/LSD style): in each block of the image the pixe
 intensity gradient and a usable depth, a few thousand points per level. One iteration is a handful
 of vectorised numpy operations over those points plus one bilinear gather of a 4-channel current
 image (intensity, depth, depth gradients) with ``np.take``; benches/bench_align.py measures it
-against a torch port with the same outputs (numpy ~1.5x faster at these sizes: per-call overhead
-dominates with a few thousand points).
+against a torch port with the same outputs (numpy ~2x faster at these sizes: per-call overhead
+dominates with a few thousand points). Photometric and geometric rows are stacked, so the normal
+equations are one (2N, 8) product and the robust weights and cost one pass; coarse levels stop at
+looser step tolerances (they only hand a basin to the next level). A frame aligned again with the
+same contents (second opinion, re-alignment, covisibility edges) reuses its prepared pyramid.
+
+Structure. ``align_prepared`` runs ``solve_level`` coarse to fine (a coarse level with fewer than
+``min_level_points`` residuals is skipped; the finest level's own failure fails the alignment, no
+coarser state is returned), then ``_quality_gate`` on the finest level's statistics, then
+``alignment_information`` and the inlier/outlier point masks.
 
 Output. ``AlignResult`` with T_kf_cur and the Gauss-Newton information (affine terms marginalised by
-Schur complement) converted to GTSAM's convention (see result.py). Failures (too few pixels, high
-residuals, divergence, NaN) return the initial guess with success=False, never a NaN pose.
+Schur complement) converted to GTSAM's convention (see result.py). Failures (too few pixels, no
+descent (LM damping past ``lm_lambda_max``), high residuals, divergence, NaN) return the initial
+guess with success=False, never a NaN pose.
 """
 
 from __future__ import annotations
