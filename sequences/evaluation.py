@@ -31,11 +31,10 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from sequences.alignment import sim3_matrix, umeyama_alignment
 from sequences.errors import SequenceError
-from sequences.trajectory import Trajectory, read_trajectory
+from sequences.trajectory import Trajectory, read_trajectory, rotation_angles
 
 AlignMode = Literal["none", "se3", "sim3"]
 RpeUnit = Literal["frames", "seconds"]
@@ -419,7 +418,7 @@ def rpe(
     P_rel = _inverse_se3(P[i]) @ P[j]
     E = _inverse_se3(Q_rel) @ P_rel
     trans = np.linalg.norm(E[:, :3, 3], axis=1)
-    rot = np.rad2deg(np.linalg.norm(Rotation.from_matrix(E[:, :3, :3]).as_rotvec(), axis=1))
+    rot = np.rad2deg(rotation_angles(E[:, :3, :3]))
     return RpeResult(pairs, trans, rot)
 
 

@@ -13,9 +13,37 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from sequences.errors import SequenceError
+
+# scipy.spatial (Rotation, Slerp) takes longer to import than all the rest that `scvo eval` needs:
+# it is imported where it is used (interpolation, writing), not to read and evaluate trajectories.
+
+
+def quaternions_to_matrices(q_xyzw: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions (x, y, z, w) -> (N, 3, 3) rotation matrices (Hamilton convention, as
+    scipy's Rotation.from_quat)."""
+    q = np.asarray(q_xyzw, dtype=np.float64).reshape(-1, 4)
+    x, y, z, w = q.T
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def rotation_angles(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices -> their rotation angles in radians, in [0, pi]:
+    atan2(|axis part|, trace - 1), accurate for small and large angles alike."""
+    R = np.asarray(R, dtype=np.float64)
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    return np.arctan2(np.linalg.norm(v, axis=-1), np.trace(R, axis1=-2, axis2=-1) - 1.0)
 
 
 @dataclass
@@ -44,6 +72,8 @@ class Trajectory:
 
     @property
     def quaternions_xyzw(self) -> np.ndarray:
+        from scipy.spatial.transform import Rotation
+
         return Rotation.from_matrix(self.T_world_cam[:, :3, :3]).as_quat()
 
     def interpolate(self, timestamps: np.ndarray, max_gap: float | None = None) -> tuple[np.ndarray, "Trajectory"]:
@@ -71,6 +101,8 @@ class Trajectory:
             keep, tq, lo, hi = keep[sel], tq[sel], lo[sel], hi[sel]
         out = np.tile(np.eye(4), (len(tq), 1, 1))
         if len(tq):
+            from scipy.spatial.transform import Rotation, Slerp
+
             slerp = Slerp(self.timestamps, Rotation.from_matrix(self.T_world_cam[:, :3, :3]))
             out[:, :3, :3] = slerp(tq).as_matrix()
             w = (tq - self.timestamps[lo]) / (self.timestamps[hi] - self.timestamps[lo])
@@ -102,7 +134,7 @@ def poses_from_tum_rows(rows: np.ndarray, *, where: str | os.PathLike = "traject
             what = "has zero norm" if norms[k] < 1e-6 else f"has norm {norms[k]:.4g}, not 1 (tolerance {QUATERNION_NORM_TOL:g})"
             more = f"; {len(bad)} such poses" if len(bad) > 1 else ""
             raise SequenceError(f"{at}: the quaternion (qx qy qz qw) {what}{more}")
-        T[:, :3, :3] = Rotation.from_quat(q / norms[:, None]).as_matrix()
+        T[:, :3, :3] = quaternions_to_matrices(q / norms[:, None])
         T[:, :3, 3] = rows[:, :3]
     return T
 
@@ -223,6 +255,8 @@ def read_trajectory(
 
 
 def format_tum_line(timestamp: float, T_world_cam: np.ndarray) -> str:
+    from scipy.spatial.transform import Rotation
+
     q = Rotation.from_matrix(np.asarray(T_world_cam)[:3, :3]).as_quat()
     t = np.asarray(T_world_cam)[:3, 3]
     return (

@@ -384,6 +384,7 @@ calls = [
     ["pseudo-depth", "{tmp_path}/missing", "--teacher", "synthetic"],
     ["demo", "--frames", "x"],
     ["eval", "{tmp_path}/missing.txt", "{tmp_path}/gt.txt"],
+    ["eval", "{tmp_path}/gt.txt", "{tmp_path}/gt.txt"],
 ]
 for argv in calls:
     try:
@@ -391,11 +392,14 @@ for argv in calls:
     except SystemExit as exc:
         rc = exc.code
     heavy = [m for m in ("torch", "open3d", "rerun") if m in sys.modules]
+    if argv[0] == "eval":  # evaluating trajectories needs numpy, not OpenCV or scipy.spatial
+        heavy += [m for m in ("cv2", "scipy.spatial") if m in sys.modules]
     print("ROW", argv[0], rc, ",".join(heavy) or "-", file=sys.__stdout__)
 """
+    (tmp_path / "gt.txt").write_text("".join(f"{t}.0 {t * 0.1} 0 0 0 0 0 1\n" for t in range(10)))
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     rows = [ln.split()[1:] for ln in r.stdout.splitlines() if ln.startswith("ROW ")]
-    assert len(rows) == 12, r.stdout + r.stderr
+    assert len(rows) == 13, r.stdout + r.stderr
     for row in rows:
         assert row[-1] == "-", f"scvo {row[0]} imported {row[-1]}"
         assert row[-2] in ("0", "2"), row
