@@ -467,35 +467,40 @@ def run_vo(
     bar = tqdm(total=len(sequence), desc="scvo run", unit="frame", disable=not progress, dynamic_ncols=True)
     frames = sequence.prefetch(threads=cfg.read_threads, ahead=4) if cfg.read_threads > 0 else iter(sequence)
     t_read = time.perf_counter()
+    stop.install()
     try:
-        stop.install()
-        for frame in frames:
-            if stop.requested:
-                raise KeyboardInterrupt
-            vo.timer.add("read", 1e3 * (time.perf_counter() - t_read))
-            if on_frame is not None:
-                on_frame(vo.n)
-            vo.process(frame)
-            bar.update(1)
-            if vo.n % 10 == 0:
-                el = time.perf_counter() - vo.t_start
-                bar.set_postfix(fps=f"{vo.n / el:.1f}", kf=len(vo.store), lost=vo.frames_lost, refresh=False)
-            t_read = time.perf_counter()
-    except KeyboardInterrupt:
-        interrupted = True
-    except OSError as exc:
-        vo.close()  # the live trajectory.txt stays: a valid prefix
-        if exc.errno == errno.ENOSPC:
-            raise outputs.OutputWriteError(
-                f"{vo.out}: no space left on device (trajectory.txt holds the frames tracked before)"
-            ) from None
-        raise
-    except BaseException:
-        vo.close()  # the live trajectory.txt stays: a valid prefix
-        raise
+        try:
+            for frame in frames:
+                if stop.requested:
+                    raise KeyboardInterrupt
+                vo.timer.add("read", 1e3 * (time.perf_counter() - t_read))
+                if on_frame is not None:
+                    on_frame(vo.n)
+                vo.process(frame)
+                bar.update(1)
+                if vo.n % 10 == 0:
+                    el = time.perf_counter() - vo.t_start
+                    bar.set_postfix(fps=f"{vo.n / el:.1f}", kf=len(vo.store), lost=vo.frames_lost, refresh=False)
+                t_read = time.perf_counter()
+        except KeyboardInterrupt:
+            interrupted = True
+        except OSError as exc:
+            vo.close()  # the live trajectory.txt stays: a valid prefix
+            if exc.errno == errno.ENOSPC:
+                raise outputs.OutputWriteError(
+                    f"{vo.out}: no space left on device (trajectory.txt holds the frames tracked before)"
+                ) from None
+            raise
+        except BaseException:
+            vo.close()  # the live trajectory.txt stays: a valid prefix
+            raise
+        finally:
+            bar.close()
+            if hasattr(frames, "close"):
+                frames.close()
+        # A first signal while the outputs are written is deferred (they complete); a second one
+        # aborts, leaving no partial file (vo.outputs.atomic_output).
+        interrupted = interrupted or stop.requested
+        return vo.finish(interrupted=interrupted, signal_name=stop.signal_name if interrupted else None)
     finally:
         stop.uninstall()
-        bar.close()
-        if hasattr(frames, "close"):
-            frames.close()
-    return vo.finish(interrupted=interrupted or stop.requested, signal_name=stop.signal_name)

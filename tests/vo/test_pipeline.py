@@ -257,3 +257,24 @@ def test_final_fusion_runs_on_its_own_from_a_finished_run(synth, masked_run):
     assert len(mesh.triangles) == pytest.approx(len(written.triangles), rel=0.01)
     a, b = np.asarray(mesh.vertices), np.asarray(written.vertices)
     assert np.allclose(a.mean(0), b.mean(0), atol=1e-3) and np.allclose(a.min(0), b.min(0), atol=0.02)
+
+
+def test_sigterm_stops_at_a_frame_boundary_like_ctrl_c(synth, tmp_path):
+    """SIGTERM (timeout, docker, Slurm) is deferred to the next frame, the outputs are written, the
+    result says which signal came, and the previous handler is back afterwards."""
+    import os
+    import signal
+
+    before = signal.getsignal(signal.SIGTERM)
+
+    def hook(n):
+        if n == 5:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    cfg = VOConfig(size=SIZE, fusion=False, output=FAST_OUT)
+    result = run_vo(open_sequence(synth), cfg, tmp_path, progress=False, on_frame=hook)
+    assert result.interrupted and result.signal == "SIGTERM"
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["interrupted"] is True and m["interrupted_by"] == "SIGTERM" and 5 <= m["frames"] <= 6
+    assert len(read_tum_trajectory(tmp_path / "keyframes.txt")) == m["keyframes"]
+    assert signal.getsignal(signal.SIGTERM) == before
