@@ -161,20 +161,9 @@ def test_unreadable_frame_is_a_clear_error(synth, tmp_path, capsys):
 
 def test_ctrl_c_finishes_the_outputs_and_exits_130(synth, tmp_path):
     out = tmp_path / "run"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "scvo", "run", str(synth), "--out", str(out), "--quiet"],
-                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     traj = out / "trajectory.txt"
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        if traj.is_file() and len(traj.read_text().splitlines()) >= 2 + 8:
-            break
-        if proc.poll() is not None:
-            pytest.fail(f"scvo run ended before the interrupt: {proc.communicate()}")
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130, stderr
+    returncode, stdout, stderr = _run_and_signal(synth, out, signal.SIGINT)
+    assert returncode == 130, stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["interrupted"] is True and 8 <= m["frames"] < 40
     assert len(read_tum_trajectory(traj)) == m["frames"]
@@ -311,34 +300,23 @@ def test_sigterm_is_treated_like_ctrl_c_and_exits_143(synth, tmp_path):
     assert "interrupted by SIGTERM" in stdout and "Traceback" not in stderr
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 64 KiB tmpfs (root only): room for the config and the live trajectory, not for the map."""
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)], capture_output=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here: {r.stderr.decode().strip() or r.returncode}")
-    try:
-        yield mnt
-    finally:
-        subprocess.run(["umount", str(mnt)], capture_output=True)
+def test_a_full_disk_is_one_error_line_and_leaves_no_truncated_output(synth, tmpfs):
+    """64 KiB (tests/cli/conftest.py's tmpfs): room for the config and the trajectories, not the map."""
+    with tmpfs("64k") as disk:
+        out = disk / "run"
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.run([sys.executable, "-m", "scvo", "run", str(synth), "--out", str(out), "--frames", "20",
+                               "--quiet"], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+        names = sorted(p.name for p in out.iterdir())
+        from vo.config import load_vo_config
 
-
-def test_a_full_disk_is_one_error_line_and_leaves_no_truncated_output(synth, small_disk):
-    out = small_disk / "run"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.run([sys.executable, "-m", "scvo", "run", str(synth), "--out", str(out), "--frames", "20", "--quiet"],
-                          cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+        load_vo_config(out / "config.yaml")  # what is there is complete
+        n_traj = len(read_tum_trajectory(out / "trajectory.txt"))
     err = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode == 2, proc.stderr
     assert len(err) == 1 and err[0].startswith("scvo: error:") and "no space left on device" in err[0], err
-    names = sorted(p.name for p in out.iterdir())
+    assert "mesh.ply" in err[0]  # Open3D said "success" on a short file: the length check caught it
     assert "metrics.json" not in names  # the run did not finish: no metrics that look complete
     assert not [n for n in names if ".partial" in n or n.endswith(".tmp")], names
     assert "mesh.ply" not in names and "cloud.ply" not in names, names
-    # what is there is complete: the configuration and a valid (live or final) trajectory
-    from vo.config import load_vo_config
-
-    load_vo_config(out / "config.yaml")
-    assert len(read_tum_trajectory(out / "trajectory.txt")) == 20
+    assert n_traj == 20  # a valid (final) trajectory
