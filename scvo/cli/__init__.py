@@ -70,6 +70,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _TermAsInterrupt:
+    """SIGTERM (what timeout, docker and Slurm send) handled like Ctrl-C: KeyboardInterrupt, so that
+    every command cleans up as it does for Ctrl-C (exit 143 instead of 130). Commands that stop more
+    gently (scvo run: at the next frame) install their own handler while they run."""
+
+    def __init__(self):
+        import signal
+        import threading
+
+        self.came = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+            self._previous = signal.signal(signal.SIGTERM, self._handler)
+
+    def _handler(self, signum, frame):
+        self.came = True
+        raise KeyboardInterrupt
+
+    def restore(self) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGTERM, self._previous)
+            self._previous = None
+
+
 def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """Warnings as ``scvo: warning: ...`` on one line (Python's default adds the file, line number
     and the source line that raised it, which say nothing to a user)."""
@@ -91,13 +117,17 @@ def main(argv: list[str] | None = None) -> int:
     saved_show = warnings.showwarning
     if not debug:
         warnings.showwarning = _one_line_warning
+    term = _TermAsInterrupt()
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
-        print("scvo: interrupted", file=sys.stderr)
-        return 130
-    except (CliError, ValueError, OSError) as exc:
-        if debug:
+        print("scvo: interrupted" + (" (SIGTERM)" if term.came else ""), file=sys.stderr)
+        return 143 if term.came else 130
+    except Exception as exc:
+        if term.came and not debug:  # SIGTERM inside a C extension's import surfaces as ImportError & co.
+            print("scvo: interrupted (SIGTERM)", file=sys.stderr)
+            return 143
+        if debug or not isinstance(exc, (CliError, ValueError, OSError)):
             raise
         msg = str(exc) or exc.__class__.__name__
         msg = " ".join(msg.split())  # one line
@@ -105,3 +135,4 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     finally:
         warnings.showwarning = saved_show
+        term.restore()

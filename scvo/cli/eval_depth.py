@@ -77,9 +77,11 @@ def run(args: argparse.Namespace) -> int:
     payload["checkpoint"] = str(args.checkpoint)
     payload["sequence"] = str(seq.path)
     if args.output:
+        from scvo_base.jsonio import write_json
+
         out = Path(args.output)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({**payload, "per_frame": result.per_frame}, indent=2))
+        write_json(out, {**payload, "per_frame": result.per_frame})  # atomic: never a half file
     if args.figure:
         save_figure(result, args.figure, title=f"{Path(args.checkpoint).name} on {seq.name}")
     if args.json:

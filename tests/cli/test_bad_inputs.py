@@ -404,3 +404,29 @@ for argv in calls:
         assert row[-1] == "-", f"scvo {row[0]} imported {row[-1]}"
         assert row[-2] in ("0", "2"), row
     assert "Traceback" not in r.stderr
+
+
+def test_sigterm_is_handled_like_ctrl_c(tmp_path):
+    """SIGTERM (timeout, docker, Slurm) stops a command as Ctrl-C does: one line, exit 143, and no
+    half-written output that looks complete (scvo synth writes sequence.yaml last)."""
+    import signal
+    import time
+
+    out = tmp_path / "s"
+    proc = subprocess.Popen([sys.executable, "-m", "scvo", "synth", str(out), "--frames", "300", "--size", "64x48",
+                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if (out / "rgb").is_dir() and any((out / "rgb").iterdir()):
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "scvo: interrupted (SIGTERM)" and "Traceback" not in err
+    assert not (out / "sequence.yaml").exists()
