@@ -80,6 +80,7 @@ class VisualOdometry:
         user_set: Collection[str] | None = None,
         overwrite: bool = False,
     ):
+        check_intrinsics(sequence, cfg)
         cfg = resolve_for(sequence, cfg, predictor, user_set)
         if cfg.needs_network and predictor is None:
             raise ValueError("this configuration needs a DepthPredictor (monocular mode needs --checkpoint)")
