@@ -80,7 +80,7 @@ class VisualOdometry:
         user_set: Collection[str] | None = None,
         overwrite: bool = False,
     ):
-        check_intrinsics(sequence, cfg)
+        check_intrinsics(sequence, cfg.accept_guessed_intrinsics)
         cfg = resolve_for(sequence, cfg, predictor, user_set)
         if cfg.needs_network and predictor is None:
             raise ValueError("this configuration needs a DepthPredictor (monocular mode needs --checkpoint)")
@@ -404,16 +404,16 @@ def open_for_vo(path: str | os.PathLike, cfg: VOConfig, **options):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", GuessWarning)  # refused or accepted explicitly below
         seq = open_sequence(path, **options)
-    check_intrinsics(seq, cfg)
+    check_intrinsics(seq, cfg.accept_guessed_intrinsics)
     return seq
 
 
-def check_intrinsics(sequence, cfg: VOConfig) -> None:
-    """A ValueError when the sequence states no intrinsics (its K is a field-of-view guess) and
-    ``cfg.accept_guessed_intrinsics`` is off: a guessed K silently bends every pose."""
+def check_intrinsics(sequence, accept_guessed: bool = False) -> None:
+    """A ValueError when the sequence states no intrinsics (its K is a field-of-view guess) unless
+    ``accept_guessed`` (``VOConfig.accept_guessed_intrinsics``): a guessed K silently bends every pose."""
     sensor = getattr(sequence, "sensor", None)
     source = str(getattr(sensor, "K_source", ""))
-    if source.startswith("guess") and not cfg.accept_guessed_intrinsics:
+    if source.startswith("guess") and not accept_guessed:
         raise ValueError(
             f"{sequence.path}: no intrinsics found (cam.txt, calib.txt, sequence.yaml); the VO needs them: pass "
             "--intrinsics fx,fy,cx,cy (or a file with a 3x3 K), or --guess-intrinsics to accept a "
@@ -455,7 +455,7 @@ def run_vo(
     cfg = cfg or VOConfig()
     if isinstance(sequence, (str, os.PathLike)):
         sequence = open_for_vo(sequence, cfg)
-    check_intrinsics(sequence, cfg)
+    check_intrinsics(sequence, cfg.accept_guessed_intrinsics)
     cfg = resolve_for(sequence, cfg, predictor, user_set)
     outputs.check_out_dir(out_dir, overwrite)  # before anything is loaded or written
     if cfg.max_frames is not None and cfg.max_frames < len(sequence):
