@@ -39,7 +39,9 @@ class OptimConfig:
     # CPU only: "bfloat16" autocasts the networks (the losses stay float32). Fast only where the CPU
     # has native bf16 (AMX / AVX512-BF16); on an AVX2-only CPU it measured ~10x slower (benches/bench_train.py)
     cpu_precision: Literal["float32", "bfloat16"] = "float32"
-    channels_last: bool = True  # CPU only: conv weights and inputs in channels-last layout (oneDNN's; ~2x faster step)
+    # CPU only: conv weights and inputs in channels-last layout. Off by default: measured no faster on an
+    # AVX2 CPU (V3 320x256 batch 4: 1.14x the reference's CPU time with it, 1.08x without; benches/bench_train.py)
+    channels_last: bool = False
     grad_clip: float = 0.0  # max total gradient norm; 0 = no clipping
     # "sample": the objective is evaluated per snippet (its own pair-sampling generator) and averaged,
     # so a batch of 2B equals two DDP ranks of B exactly. "batch": one call pooling every pixel of the

@@ -246,8 +246,8 @@ class Trainer:
             pose_net.load_state_dict(src.pose_state_dict)
         self.depth_net = depth_net.to(self.device).train()
         self.pose_net = pose_net.to(self.device).train()
-        # channels-last (oneDNN's native layout): measured ~2x faster forward + backward on CPU
-        # (benches/bench_train.py); set before the optimiser and DDP see the parameters
+        # channels-last (oneDNN's native layout; optim.channels_last, off by default: no faster on the AVX2
+        # CPU measured, benches/bench_train.py); set before the optimiser and DDP see the parameters
         self.channels_last = cfg.optim.channels_last and self.device.type == "cpu"
         if self.channels_last:
             self.depth_net.to(memory_format=torch.channels_last)
