@@ -95,7 +95,8 @@ def test_open3d_aligner_option(synth, tmp_path, capsys):
     "extra, message",
     [
         (["--checkpoint", "/nonexistent/model.ckpt"], "checkpoint file not found"),
-        (["--depth", "net"], "needs --checkpoint"),
+        # (--depth net without --checkpoint adapts the shipped model: scvo.workflows, tests/training/test_adapt.py)
+        (["--pose", "posenet"], "pose 'posenet' needs --checkpoint"),
         (["--set", "keyframes.no_such_key=1"], "unknown config key"),
         (["--set", "novalue"], "expected KEY=VALUE"),
         (["--rerun", "save"], "--rerun save needs exactly one FILE"),
@@ -133,7 +134,9 @@ def test_monocular_without_checkpoint_is_a_clear_error(tmp_path, capsys):
     folder = _rgb_folder(tmp_path)
     assert main(["run", str(folder), "--out", str(tmp_path / "o"), "--quiet", "--guess-intrinsics"]) == 2
     line = error_line(capsys)
-    assert "monocular mode needs --checkpoint" in line and "no depth" in line
+    # no depth and no checkpoint: the shipped model is adapted to the frames (scvo.workflows); four
+    # random images cannot be adapted to, which is said in one line naming --checkpoint
+    assert line.startswith("scvo: error:") and "--checkpoint" in line
 
 
 def test_missing_intrinsics_is_a_clear_error(tmp_path, capsys):
