@@ -14,8 +14,7 @@ Intrinsics: as `scvo run`, the sequence must state them (cam.txt, calib.txt, seq
 
 Examples:
   scvo adapt ../shared/data/davis_lady_running/lady-running.mp4 --guess-intrinsics --out runs/lady-model
-  scvo run ../shared/data/davis_lady_running/lady-running.mp4 --guess-intrinsics \\
-           --checkpoint runs/lady-model/model.ckpt --out runs/lady
+  scvo run ../shared/data/davis_lady_running/lady-running.mp4 --guess-intrinsics --checkpoint runs/lady-model/model.ckpt --out runs/lady
 """
 
 from __future__ import annotations
