@@ -162,9 +162,11 @@ def generate_sequence(
     from tqdm import tqdm
 
     from scvo_base.config import save_config
+    from scvo_base.limits import check_image_size
     from sequences.trajectory import Trajectory, format_tum_line, write_tum_trajectory
 
     cfg = SynthConfig() if cfg is None else cfg
+    check_image_size(cfg.width, cfg.height, "synth config: width/height")  # before anything is allocated
     cfg.validate()
     out = Path(out_dir)
     world = build_world(cfg)  # before touching OUT: an impossible config leaves it as it was

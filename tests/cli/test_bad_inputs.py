@@ -430,3 +430,16 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     assert proc.returncode == 143, err
     assert err.strip().splitlines()[-1] == "scvo: interrupted (SIGTERM)" and "Traceback" not in err
     assert not (out / "sequence.yaml").exists()
+
+
+def test_library_bounds_sizes_too(tmp_path):
+    """run_vo()/generate_sequence() users get the CLI's bounds: a huge size fails before any allocation
+    or folder (the audit's synth left empty folders after a MemoryError)."""
+    from sequences import SequenceError, open_sequence
+    from sequences.synth import SynthConfig, generate_sequence
+
+    with pytest.raises(ValueError, match="100000x100000 is too large"):
+        generate_sequence(tmp_path / "big", SynthConfig(width=100000, height=100000), progress=False)
+    assert not (tmp_path / "big").exists()
+    with pytest.raises(SequenceError, match="option size: 100000x100000 is too large"):
+        open_sequence(tmp_path, size=(100000, 100000))
