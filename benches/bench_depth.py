@@ -9,7 +9,8 @@ ReflectionPad2d layers), as same-run ratios.
 Variants: reference (benches.reference.RefDepthNet / RefPoseNet with the same weights), eager (plain
 eval scvo model), channels_last, fused (conv+BN folded), fused_cl (both: the DepthPredictor default),
 bf16 (fused_cl under bfloat16 autocast: fast only with AMX / AVX512-BF16; not bit-exact), onnxruntime
-(the `scvo export` graph), compile (torch.compile of fused_cl; opt-in, slow to compile), and predictor
+(the `scvo export` graph), compile (fused_cl compiled by Inductor with freezing,
+``depth.inference_opt.compile_for_inference``; its "1st call s" is the compilation), and predictor
 / predictor_ort (DepthPredictor end to end on 640x480 uint8 frames: resize in, network, resize out;
 fp32; torch fused_cl / onnxruntime backend).
 
@@ -36,7 +37,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 VARIANTS = ("reference", "eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "compile", "predictor",
             "predictor_ort")
-DEFAULT_VARIANTS = ("reference", "eager", "fused_cl", "predictor")
+DEFAULT_VARIANTS = ("reference", "eager", "fused_cl", "compile", "predictor")
 
 
 def _rss_mib() -> float:
@@ -108,7 +109,9 @@ def _make_call(net, net_name: str, variant: str, cfg, batch: int, threads: int):
     elif variant in ("fused_cl", "bf16", "compile"):
         model = optimize_for_inference(net)
         if variant == "compile":
-            model = torch.compile(model)
+            from depth.inference_opt import compile_for_inference
+
+            model = compile_for_inference(model)
         if variant == "bf16":
             ctx = lambda: torch.autocast("cpu", dtype=torch.bfloat16)  # noqa: E731
     else:
@@ -226,7 +229,7 @@ def main() -> int:
     ap.add_argument("--sizes", default="320x256", help="comma-separated WxH list")
     ap.add_argument("--batches", default="1", help="comma-separated batch sizes")
     ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS), help=f"subset of {','.join(VARIANTS)}")
-    ap.add_argument("--compile", action="store_true", help="add the torch.compile variant (slow to compile)")
+    ap.add_argument("--compile", action="store_true", help="add the compile variant (in the defaults already)")
     ap.add_argument("--nets", default="depth,pose")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--warmup", type=int, default=3)

@@ -1,6 +1,7 @@
-"""Inference-only rewrites of the networks: conv+BN fusion and channels-last memory format.
+"""Inference-only rewrites of the networks: conv+BN fusion and channels-last memory format, and
+(opt-in) Inductor compilation with freezing on top of them.
 
-Both keep the outputs (to float rounding; pinned by tests/depth/test_inference_opt.py) and return a
+All keep the outputs (to float rounding; pinned by tests/depth/test_inference_opt.py) and work on a
 *new* module, leaving the training model untouched. Measured effect: benches/bench_depth.py.
 """
 
@@ -47,3 +48,57 @@ def to_channels_last(model: nn.Module) -> nn.Module:
 def optimize_for_inference(model: nn.Module) -> nn.Module:
     """The fastest eager rewrite measured on CPU: fused conv+BN, channels-last. A new module."""
     return to_channels_last(fuse_conv_bn(model))
+
+
+class _DepthAndDescriptor(nn.Module):
+    """``DepthNet.depth_and_descriptor`` as a module's forward, so torch.compile sees one graph."""
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        self.net = net
+
+    def forward(self, image: torch.Tensor):
+        return self.net.depth_and_descriptor(image)
+
+
+class CompiledInference:
+    """An inference module compiled with torch.compile (Inductor, with *freezing*: weights become
+    constants, so oneDNN prepacks them and fuses the pointwise ops around each convolution).
+
+    Measured (benches/bench_depth.py, 320x256, batch 1, AVX2 CPU): DepthNet + PoseNet 0.30x the plain
+    reference's CPU time, against 0.63x for the eager fused channels-last default. The cost is the
+    compilation on the first call of every new input shape (and dtype): about a minute per network on
+    a quiet 2-core machine, several under load; Inductor caches compiled kernels on disk between
+    runs. Needs a C++ compiler. Call it like the module; ``depth_and_descriptor`` for a DepthNet."""
+
+    def __init__(self, model: nn.Module):
+        from depth.depth_net import DepthNet
+
+        self.module = model
+        self._forward = torch.compile(model, dynamic=False)
+        self._dd = torch.compile(_DepthAndDescriptor(model), dynamic=False) if isinstance(model, DepthNet) else None
+
+    @staticmethod
+    def _frozen(fn, *args):
+        import torch._inductor.config as inductor_config
+
+        with inductor_config.patch(freezing=True):
+            return fn(*args)
+
+    def __call__(self, *args):
+        return self._frozen(self._forward, *args)
+
+    def depth_and_descriptor(self, image: torch.Tensor):
+        if self._dd is None:
+            raise AttributeError("depth_and_descriptor: this compiled module is not a DepthNet")
+        return self._frozen(self._dd, image)
+
+    def encode(self, image: torch.Tensor):  # descriptor-only calls stay eager (rare; not worth a graph)
+        return self.module.encode(image)
+
+
+def compile_for_inference(model: nn.Module) -> CompiledInference:
+    """``model`` (already ``optimize_for_inference``-d, or it is done here: a copy) compiled with
+    Inductor freezing; see ``CompiledInference``. Feed it channels-last inputs, in inference mode."""
+    fused = not any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in model.modules())
+    return CompiledInference(model.eval() if fused else optimize_for_inference(model))

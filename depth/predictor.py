@@ -28,7 +28,7 @@ from depth.checkpoint import Checkpoint, load_checkpoint
 from depth.config import ModelConfig
 from depth.depth_net import DepthNet
 from depth.geometry import pose_vec_to_mat, scale_intrinsics
-from depth.inference_opt import optimize_for_inference
+from depth.inference_opt import compile_for_inference, optimize_for_inference
 from depth.pose_net import PoseNet
 
 PRECISIONS = ("float32", "bfloat16", "float16")
@@ -79,6 +79,11 @@ class DepthPredictor:
     which takes seconds; needs ``pip install 'scvo[export]'``). On shared cores set
     ``OMP_WAIT_POLICY=PASSIVE`` before torch is imported: spinning OpenMP threads made torch 3-8x
     slower under load, and with PASSIVE the torch default beat onnxruntime (benches/bench_depth.py).
+    ``compile=True`` (torch backend, with ``optimize``) also compiles both networks with Inductor
+    freezing (``depth.inference_opt.CompiledInference``): measured 0.30x the plain reference's CPU
+    time against 0.63x for the eager default (DepthNet + PoseNet, 320x256, batch 1), outputs equal to
+    1e-6, but the first call of each new input shape compiles for a minute or more (kernels are cached
+    on disk between runs); worth it for long sequences at a fixed batch size.
     The predictor runs its own copies of the networks: the caller's modules keep their mode and
     device.
     """
@@ -92,6 +97,7 @@ class DepthPredictor:
         precision: str = "float32",
         batch_size: int = 8,
         backend: str = "torch",
+        compile: bool = False,
     ):
         if threads is not None:
             if int(threads) < 1:
@@ -112,6 +118,9 @@ class DepthPredictor:
         self.batch_size = int(batch_size)
         self.optimize = bool(optimize) and backend == "torch"
         self.backend = backend
+        if compile and not self.optimize:
+            raise ValueError("compile=True needs backend='torch' and optimize=True")
+        self.compile = bool(compile)
 
         if isinstance(model, (str, os.PathLike)):
             model = load_checkpoint(model)
@@ -145,7 +154,8 @@ class DepthPredictor:
     def _prepare(self, net: torch.nn.Module) -> torch.nn.Module:
         # always a copy: the caller's model keeps its mode (train/eval) and device
         net = optimize_for_inference(net) if self.optimize else copy.deepcopy(net).eval()
-        return net.to(self.device)
+        net = net.to(self.device)
+        return compile_for_inference(net) if self.compile else net
 
     def _autocast(self):
         if self.precision == "float32":

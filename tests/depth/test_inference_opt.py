@@ -67,3 +67,29 @@ def test_to_channels_last_is_in_place_layout_only():
     to_channels_last(net)
     assert net[0].weight.is_contiguous(memory_format=torch.channels_last)
     torch.testing.assert_close(net[0].weight.detach(), w, rtol=0, atol=0)
+
+
+@pytest.mark.slow
+def test_compiled_predictor_gives_the_eager_predictors_outputs(nets):
+    """Inductor with freezing (opt-in ``compile=True``): same depth, descriptor and pose as eager."""
+    import numpy as np
+
+    from depth import DepthPredictor
+
+    depth_net, pose_net = nets
+    frames = np.random.default_rng(0).integers(0, 256, (2, 64, 96, 3), dtype=np.uint8)
+    eager = DepthPredictor((depth_net, pose_net), device="cpu")
+    compiled = DepthPredictor((depth_net, pose_net), device="cpu", compile=True)
+    a, b = eager.predict(frames[:1], descriptor=True), compiled.predict(frames[:1], descriptor=True)
+    np.testing.assert_allclose(b.depth, a.depth, rtol=1e-4)
+    np.testing.assert_allclose(b.descriptor, a.descriptor, atol=1e-5)
+    np.testing.assert_allclose(compiled.predict_poses(frames[1:], frames[:1]), eager.predict_poses(frames[1:], frames[:1]),
+                               atol=1e-6)
+    assert depth_net.training is False and not hasattr(depth_net, "_orig_mod")  # the caller's module is untouched
+
+
+def test_compile_needs_the_torch_backend(nets):
+    from depth import DepthPredictor
+
+    with pytest.raises(ValueError, match="compile=True"):
+        DepthPredictor(nets, device="cpu", optimize=False, compile=True)
