@@ -65,11 +65,12 @@ class CompiledInference:
     """An inference module compiled with torch.compile (Inductor, with *freezing*: weights become
     constants, so oneDNN prepacks them and fuses the pointwise ops around each convolution).
 
-    Measured (benches/bench_depth.py, 320x256, batch 1, AVX2 CPU): DepthNet + PoseNet 0.30x the plain
-    reference's CPU time, against 0.63x for the eager fused channels-last default. The cost is the
-    compilation on the first call of every new input shape (and dtype): about a minute per network on
-    a quiet 2-core machine, several under load; Inductor caches compiled kernels on disk between
-    runs. Needs a C++ compiler. Call it like the module; ``depth_and_descriptor`` for a DepthNet."""
+    Measured (benches/bench_depth.py, 320x256, batch 1, 2 threads, OMP_WAIT_POLICY=PASSIVE, a loaded
+    AVX2 machine): DepthNet + PoseNet 0.74x the plain reference's CPU time (0.90x wall), against 0.86x
+    (0.87x wall) for the eager fused channels-last default: a modest gain, not a large one. The cost
+    is the compilation on the first call of every new input shape (and dtype): 110 s for DepthNet and
+    30 s for PoseNet there; Inductor caches compiled kernels on disk between runs. Needs a C++
+    compiler. Call it like the module; ``depth_and_descriptor`` for a DepthNet."""
 
     def __init__(self, model: nn.Module):
         from depth.depth_net import DepthNet

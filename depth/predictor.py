@@ -80,10 +80,10 @@ class DepthPredictor:
     ``OMP_WAIT_POLICY=PASSIVE`` before torch is imported: spinning OpenMP threads made torch 3-8x
     slower under load, and with PASSIVE the torch default beat onnxruntime (benches/bench_depth.py).
     ``compile=True`` (torch backend, with ``optimize``) also compiles both networks with Inductor
-    freezing (``depth.inference_opt.CompiledInference``): measured 0.30x the plain reference's CPU
-    time against 0.63x for the eager default (DepthNet + PoseNet, 320x256, batch 1), outputs equal to
-    1e-6, but the first call of each new input shape compiles for a minute or more (kernels are cached
-    on disk between runs); worth it for long sequences at a fixed batch size.
+    freezing (``depth.inference_opt.CompiledInference``): measured 0.74x the plain reference's CPU
+    time against 0.86x for the eager default (DepthNet + PoseNet, 320x256, batch 1), outputs equal to
+    1e-6, but the first call of each new input shape compiles for minutes (kernels are cached on
+    disk between runs); only worth it for long sequences at a fixed batch size.
     The predictor runs its own copies of the networks: the caller's modules keep their mode and
     device.
     """
