@@ -2,12 +2,12 @@
 same-run ratios: scvo's trainer step vs an sc_depth_pl-style eager float32 step on the same batches.
 
     .venv/bin/python benches/bench_train.py                      # V3, 320x256, batch 4, 2 threads
-    .venv/bin/python benches/bench_train.py --modes v1 v3 --variants scvo scvo_nchw reference --steps 5
+    .venv/bin/python benches/bench_train.py --modes v1 v3 --variants scvo scvo_cl scvo_batch reference --steps 5
 
 Variants (all in one process, timed round-robin on the same batch, so load from other processes hits
 them alike; medians):
-- ``scvo``: ``Trainer._step`` with the defaults (channels-last on CPU, float32, per-sample reduction);
-- ``scvo_nchw``: the same with ``optim.channels_last=False`` (what channels-last buys);
+- ``scvo``: ``Trainer._step`` with the defaults (NCHW, float32, per-sample reduction);
+- ``scvo_cl``: the same with ``optim.channels_last=True`` (what channels-last buys);
 - ``scvo_batch``: ``optim.loss_reduction=batch`` (one objective call for the batch, as sc_depth_pl);
 - ``scvo_bf16``: ``optim.cpu_precision=bfloat16`` (emulated, and slow, on CPUs without AMX / AVX512-BF16);
 - ``reference``: ``benches.reference.ReferenceTrainer`` (separate network calls per frame, per-pair
@@ -33,7 +33,7 @@ sys.path.insert(0, str(REPO))
 
 VARIANTS = {
     "scvo": {},
-    "scvo_nchw": {"optim.channels_last": False},
+    "scvo_cl": {"optim.channels_last": True},
     "scvo_batch": {"optim.loss_reduction": "batch"},
     "scvo_bf16": {"optim.cpu_precision": "bfloat16"},
     "reference": None,
@@ -120,7 +120,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=5, help="timed rounds (each runs every variant once)")
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--modes", nargs="+", default=["v3"], choices=("v1", "v3"))
-    p.add_argument("--variants", nargs="+", default=["scvo", "scvo_nchw", "reference"], choices=tuple(VARIANTS))
+    p.add_argument("--variants", nargs="+", default=["scvo", "scvo_cl", "reference"], choices=tuple(VARIANTS))
     args = p.parse_args()
     from scvo.cli._common import parse_size
     from sequences.synth import SynthConfig, generate_sequence
