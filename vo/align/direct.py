@@ -78,7 +78,9 @@ class AlignConfig:
     # 2.92 cm, as (4, 4, 6, 10); (4, 3, 4, 6) 2.99 cm)
     iterations: tuple[int, ...] = (3, 4, 6, 10)
     num_points: int = 2500  # selected keyframe points at the finest level (block-wise gradient maxima)
-    coarse_points_factor: float = 1.0  # level l selects num_points * factor^l points (coarse levels only guide)
+    # level l selects num_points * factor^l points; cheaper coarse levels, but 0.5 gave 3.18 cm instead of
+    # 2.96 cm on the 7-Scenes excerpt (graph + loops, in-sample), so all levels keep num_points by default
+    coarse_points_factor: float = 1.0
     grad_threshold: float = 0.01  # |grad I| per pixel (I in [0, 1]) below which a point is geometric-only
     min_depth: float = 0.1  # depth units (metres for sensor depth)
     max_depth: float = 10.0
