@@ -12,7 +12,8 @@ Rows (all Sim(3) ATE against the sequence's ground truth, which only the evaluat
     .venv/bin/python benches/exp_mono.py --seq ../shared/data/kitti07_0-159 --ckpt /work/runs/kitti_v1/last.ckpt \\
         --size 320x96 --name kitti07 [--start 0 --end 160] [--rows flow,both,posenet,unit] [--set key=value]
 
-Timings (fps) are of the whole loop on the shared 2-core machine: noisy, compare within a run.
+Timings (fps) are of the whole loop on the shared 2-core machine: noisy, compare within a run;
+"cpu ms/frame" is this process's CPU time per frame (the whole run), less sensitive to the load.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from vo.config import VOConfig  # noqa: E402
 from vo.pipeline import run_vo  # noqa: E402
 
 
-def _row(name: str, m: dict, wall: float) -> dict:
+def _row(name: str, m: dict, wall: float, cpu: float | None = None) -> dict:
     mono = m.get("mono", {})
     row = {
         "name": name,
@@ -56,6 +57,9 @@ def _row(name: str, m: dict, wall: float) -> dict:
         "models": mono.get("models"),
         "mask_fraction_mean": m.get("mask_fraction_mean"),
         "wall_s": wall,
+        # CPU seconds of this process per frame (the whole run, final optimisation and fusion
+        # included): on a loaded shared machine a better guide to speed than wall-clock fps
+        "cpu_ms_per_frame": None if cpu is None else 1e3 * cpu / max(m["frames"], 1),
     }
     if "map" in m:
         row["map_mover_fraction"] = m["map"].get("mover_fraction")
@@ -105,6 +109,8 @@ def _print(rows) -> None:
         tr = f"{r.get('tracked', r.get('frames', ''))}/{r.get('frames', '')}"
         fps = "" if r.get("fps") is None else f"{r['fps']:.1f}"
         extra = ""
+        if r.get("cpu_ms_per_frame") is not None:
+            extra += f" cpu {r['cpu_ms_per_frame']:.0f} ms/frame"
         if r.get("models"):
             extra += f" {r['models']}"
         if r.get("mask_fraction_mean") is not None:
@@ -150,7 +156,7 @@ def main() -> int:
     rows = []
     for row in args.rows.split(","):
         row = row.strip()
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         if row in ("flow", "flow+refine", "both"):
             ov = {"net.checkpoint": str(args.ckpt), "fusion": bool(args.fusion), **sets}
             ov["pose"] = "both" if row == "both" else "flow"
@@ -158,7 +164,7 @@ def main() -> int:
                 ov["mono.refine"] = True
             cfg = apply_overrides(VOConfig(depth="net", size=(w, h)), ov)
             m = run_vo(seq, cfg, out / row.replace("+", "_"), predictor=predictor, progress=not args.quiet).metrics
-            rows.append(_row(row, m, time.perf_counter() - t))
+            rows.append(_row(row, m, time.perf_counter() - t, time.process_time() - c))
         elif row == "posenet":
             traj = chained(seq, lambda a, b: predictor.predict_pose(b.image, a.image))
             ev = evaluate_trajectory(traj, seq.ground_truth, align="sim3")

@@ -34,7 +34,8 @@ from vo.pose_graph import PoseGraphConfig
 from vo.rerun_log import RerunLogConfig
 
 # "auto" is resolved per run (``VOConfig.resolve``): depth "net" when a checkpoint is given, else
-# "sensor"; pose "both" (PoseNet guess refined by alignment) with depth "net", else "align".
+# "sensor"; pose "flow" (vo.mono: flow + essential matrix / PnP, DepthNet scale) with depth "net",
+# else "align"; "both" (PoseNet guess refined by direct alignment) is the earlier monocular default.
 DepthSource = Literal["auto", "sensor", "net"]
 PoseSource = Literal["auto", "posenet", "align", "both", "flow"]  # flow: vo.mono.FlowTracker (VOConfig.mono)
 
@@ -319,7 +320,9 @@ def resolve(
         raise ValueError(f"{where} has no depth maps: --depth sensor needs RGB-D (use --depth net with --checkpoint)")
     pose = cfg.pose
     if pose == "auto":
-        pose = "both" if depth == "net" else "align"
+        # monocular: the flow tracker (vo.mono), measured better than "both" with the same
+        # checkpoints (benches/exp_mono.py: KITTI 07 Sim(3) ATE 1.14 vs 6.52 m, 7-Scenes 24.6 vs 33.1 cm)
+        pose = "flow" if depth == "net" else "align"
     user = set(changed_keys(cfg) if user_set is None else user_set)
     mode: dict[str, Any] = {}
     if depth == "net":

@@ -39,7 +39,7 @@ def test_sensor_mode_keeps_the_defaults():
 
 def test_monocular_mode_applies_its_settings_and_the_checkpoint_depth_range():
     cfg = mono()
-    assert (cfg.depth, cfg.pose) == ("net", "both")
+    assert (cfg.depth, cfg.pose) == ("net", "flow")
     for key, v in MONOCULAR_DEFAULTS.items():
         assert value(cfg, key) == v, key
     assert cfg.align.direct.min_depth == cfg.mask.min_depth == 0.2

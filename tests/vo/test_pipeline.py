@@ -213,10 +213,10 @@ def test_monocular_mode_runs_end_to_end_with_a_random_checkpoint(synth, tmp_path
     seq = open_sequence(synth, load_depth=False)
     result = run_vo(seq, cfg, tmp_path / "out", progress=False)
     m = result.metrics
-    assert m["mode"]["depth"] == "net" and m["mode"]["pose"] == "both" and m["mode"]["pose_graph"] == "sim3"
+    assert m["mode"]["depth"] == "net" and m["mode"]["pose"] == "flow" and m["mode"]["pose_graph"] == "sim3"
     assert m["frames"] == 6 and np.all(np.isfinite(result.trajectory.T_world_cam))
     assert m["evaluation"]["align"] == "sim3"
-    assert "depthnet" in m["timings_ms"] and "posenet" in m["timings_ms"]
+    assert "depthnet" in m["timings_ms"] and "flow" in m["timings_ms"]  # pose "flow": PoseNet only as a fallback
     assert json.loads((tmp_path / "out" / "graph.json").read_text())["sim3"] is True
     assert load_config(VOConfig, tmp_path / "out" / "config.yaml").net.checkpoint == str(ckpt)
 

@@ -63,6 +63,9 @@ class MotionConfig:
     min_essential_inlier_ratio: float = 0.5
     pnp_threshold_px: float = 1.0  # 2 px let a mover pull small motions (rendered test: 5.6 cm error vs 0.1 cm)
     min_pnp_inlier_ratio: float = 0.3
+    # rotation_pnp: the rotation is settled; the inliers only say how well the (network) depth fits
+    # at 1 px, which on KITTI with a weak DepthNet was 0.2-0.5 in good frames.
+    min_rotation_pnp_inlier_ratio: float = 0.1
     min_inliers: int = 30
     pnp_iterations: int = 200
     # "essential_first" (DF-VO: E whenever the criterion holds, PnP otherwise; network depth error
@@ -72,6 +75,11 @@ class MotionConfig:
     # chosen pose (``FlowMaskConfig`` test). Above this, PnP is tried too and the pose more of the
     # dense flow agrees with is kept (a mover can dominate E's RANSAC; movers are a minority).
     max_rigid_disagreement: float = 0.3
+    # Full PnP on network depth can trade rotation for depth error (KITTI 07: two frames 4-8 deg
+    # off). Its rotation is compared with the translation-free rotation of the bearings
+    # (``motion.rotation_from_bearings``); beyond this it is not used, and that rotation with the
+    # translation from the depth is ("rotation_pnp").
+    max_pnp_rotation_disagreement_deg: float = 1.5
 
     def __post_init__(self):
         if self.policy not in ("essential_first", "pnp_only", "essential_only"):

@@ -289,3 +289,31 @@ def translation_given_rotation(
     if inliers.sum() < cfg.min_inliers:
         return None
     return MotionEstimate(to_T(R, t), inliers, float(inliers.sum()) / len(pts_kf), 0.0, "rotation_pnp")
+
+
+def rotation_from_bearings(pts_kf: np.ndarray, pts_cur: np.ndarray, K: np.ndarray, iterations: int = 3, threshold_px: float = 2.0) -> np.ndarray:
+    """The rotation R (of T_cur_kf) that best maps keyframe bearings onto current ones, ignoring
+    translation (Kabsch on unit rays, reweighted: matches more than ``threshold_px`` off get less
+    weight). Exact for a pure rotation; with little parallax close to the true rotation whatever
+    the depth, which is what full PnP on network depth is checked against."""
+    K = np.asarray(K, np.float64)
+    a, b = normalise(pts_kf, K), normalise(pts_cur, K)
+    A = np.concatenate([a, np.ones((len(a), 1))], 1)
+    B = np.concatenate([b, np.ones((len(b), 1))], 1)
+    A /= np.linalg.norm(A, axis=1, keepdims=True)
+    B /= np.linalg.norm(B, axis=1, keepdims=True)
+    w = np.ones(len(A))
+    thr = threshold_px / (0.5 * (K[0, 0] + K[1, 1]))
+    R = np.eye(3)
+    for it in range(iterations + 1):
+        if it == iterations:  # last solve: inliers only
+            w = (err <= thr).astype(np.float64)
+            if w.sum() < 3:
+                break
+        H = (B * w[:, None]).T @ A
+        U, _, Vt = np.linalg.svd(H)
+        D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+        R = U @ D @ Vt
+        err = np.linalg.norm(B - A @ R.T, axis=1)
+        w = np.minimum(1.0, thr / np.maximum(err, 1e-15))
+    return R

@@ -35,7 +35,7 @@ from vo.config import VOConfig
 from vo.edges import sigma_information
 from vo.mono.config import MonoConfig
 from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_matches
-from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, to_T, translation_given_rotation
+from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, rotation_from_bearings, to_T, translation_given_rotation
 from vo.mono.movers import carry_mask, clean_mask, flow_disagreement
 from vo.mono.scale import scale_from_depth
 from vo.tracker import TrackOutcome, _maybe, orthonormalized
@@ -147,8 +147,17 @@ class FlowTracker:
 
     def _pnp(self, m: Matches) -> _Choice | None:
         p = pnp_motion(m.pts_kf, m.depth_kf, m.pts_cur, self.K, self.mono.motion)
-        if p is not None and p.inlier_ratio >= self.mono.motion.min_pnp_inlier_ratio and self._plausible(invert_se3(p.T_cur_kf)):
+        if p is None or p.inlier_ratio < self.mono.motion.min_pnp_inlier_ratio:
+            return None
+        if not self._plausible(invert_se3(p.T_cur_kf)):
+            return None
+        R_b = rotation_from_bearings(m.pts_kf[p.inliers], m.pts_cur[p.inliers], self.K)
+        _, dr = pose_error(to_T(p.T_cur_kf[:3, :3], np.zeros(3)), to_T(R_b, np.zeros(3)))
+        if dr <= self.mono.motion.max_pnp_rotation_disagreement_deg:
             return _Choice("pnp", p.T_cur_kf, p, float(np.linalg.norm(p.T_cur_kf[:3, 3])))
+        r = translation_given_rotation(m.pts_kf, m.depth_kf, m.pts_cur, R_b, self.K, self.mono.motion)
+        if r is not None and r.inlier_ratio >= self.mono.motion.min_rotation_pnp_inlier_ratio and self._plausible(invert_se3(r.T_cur_kf)):
+            return _Choice("rotation_pnp", r.T_cur_kf, r, float(np.linalg.norm(r.T_cur_kf[:3, 3])))
         return None
 
     def _disagreement(self, flow, valid, T_cur_kf) -> tuple[float, np.ndarray]:
@@ -176,7 +185,7 @@ class FlowTracker:
             if e is not None and e.parallax_px >= mc.min_rotation_parallax_px and e.inlier_ratio >= mc.min_essential_inlier_ratio:
                 inl = e.inliers
                 r = translation_given_rotation(m.pts_kf[inl], m.depth_kf[inl], m.pts_cur[inl], e.T_cur_kf[:3, :3], self.K, mc)
-                if r is not None and r.inlier_ratio >= mc.min_pnp_inlier_ratio and self._plausible(invert_se3(r.T_cur_kf)):
+                if r is not None and r.inlier_ratio >= mc.min_rotation_pnp_inlier_ratio and self._plausible(invert_se3(r.T_cur_kf)):
                     return _Choice("rotation_pnp", r.T_cur_kf, r, float(np.linalg.norm(r.T_cur_kf[:3, 3])), parallax=e.parallax_px), "ok"
             p = self._pnp(m)
             if p is not None:

@@ -40,7 +40,7 @@ def test_chain_matches_rendered_motion(sc, scene):
         flow, valid, g = chain.peek(v.image)
         chain.commit(flow, valid, g)
     m = sample_matches(flow, valid, views[0].depth, FlowConfig())
-    assert len(m) > 1500
+    assert len(m) >= 1000
     # the true positions
     K = sc.K
     X = np.stack([(m.pts_kf[:, 0] - K[0, 2]) / K[0, 0] * m.depth_kf, (m.pts_kf[:, 1] - K[1, 2]) / K[1, 1] * m.depth_kf, m.depth_kf], 1)

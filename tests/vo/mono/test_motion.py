@@ -128,3 +128,13 @@ def test_translation_given_rotation_from_depth(sc):
     assert r is not None and r.inlier_ratio > 0.85 and not r.inliers[:40].any()
     assert np.allclose(r.T_cur_kf[:3, 3], 3.0 * T[:3, 3], atol=1e-4)
     assert np.allclose(r.T_cur_kf[:3, :3], T[:3, :3])
+
+
+def test_rotation_from_bearings_exact_for_pure_rotation(sc):
+    from vo.mono.motion import rotation_from_bearings
+
+    T = sc.pose((2.0, -4.0, 1.5), (0.0, 0.0, 0.0))
+    p0, p1, _ = _exact(sc, T, seed=8)
+    p1 = p1.copy()
+    p1[:30] += 25.0
+    assert np.allclose(rotation_from_bearings(p0, p1, sc.K), T[:3, :3], atol=1e-4)
