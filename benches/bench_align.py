@@ -33,7 +33,6 @@ from sequences.evaluation import evaluate_trajectory  # noqa: E402
 from sequences.trajectory import Trajectory  # noqa: E402
 from vo.align import AlignConfig, Open3DOdometryConfig, align_prepared, open3d_align, prepare_frame, prepare_reference  # noqa: E402
 from vo.align.direct import evaluate_residuals  # noqa: E402
-from vo.align.result import invert_se3  # noqa: E402
 
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "7scenes_redkitchen_0-499"
 
