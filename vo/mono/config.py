@@ -106,6 +106,10 @@ class FlowMaskConfig:
     # (network depth is wrong by some percent, which bends the rigid flow in proportion to it).
     abs_px: float = 2.0
     rel: float = 0.35
+    # ... and more than this times the frame's median normalised disagreement (0: off). Measured
+    # (benches/exp_mono.py, weak checkpoints) at 3.0 vs off: masked share on synthetic 16 vs 43 %,
+    # but movers in the map 44 vs 5.6 %, KITTI 07 ATE 1.29 vs 1.14 m, 7-Scenes 400-499 5.7 vs 6.1 cm.
+    relative_factor: float = 0.0
     open_px: int = 5
     min_area_frac: float = 0.004
     dilate_px: int = 9

@@ -3,7 +3,9 @@
 With keyframe depth D and the frame's pose T_cur_kf, a static keyframe pixel x must appear at
 pi(K T_cur_kf D(x) K^-1 x) (the rigid flow). Where the measured flow lands elsewhere by more than
 ``abs_px + rel * |rigid flow|`` (network depth is wrong by some percent, which bends the rigid flow
-in proportion to its length), the pixel moved by itself. The candidates are cleaned like the
+in proportion to its length), and by more than ``relative_factor`` times the frame's median of
+that normalised disagreement (a poor depth map makes every pixel disagree a little), the pixel
+moved by itself. The candidates are cleaned like the
 depth-consistency mask (``vo.dynamic_mask.clean_mask``: opening, small components dropped,
 dilation) and carried into the current frame along the flow.
 """
@@ -39,17 +41,27 @@ def rigid_flow(depth_kf: np.ndarray, T_cur_kf: np.ndarray, K: np.ndarray) -> tup
     return flow, valid
 
 
-def flow_disagreement(flow: np.ndarray, valid: np.ndarray, depth_kf: np.ndarray, T_cur_kf: np.ndarray, K: np.ndarray, cfg: FlowMaskConfig) -> np.ndarray:
-    """Raw (uncleaned) mover candidates in keyframe pixels."""
+def flow_disagreement(
+    flow: np.ndarray, valid: np.ndarray, depth_kf: np.ndarray, T_cur_kf: np.ndarray, K: np.ndarray, cfg: FlowMaskConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """(raw mover candidates, pixels that disagree at all: r > 1 without the relative test), keyframe pixels."""
     rf, ok = rigid_flow(depth_kf, T_cur_kf, K)
     err = np.linalg.norm(flow - rf, axis=-1)
     mag = np.linalg.norm(rf, axis=-1)
-    return valid & ok & (err > cfg.abs_px + cfg.rel * mag)
+    r = err / (cfg.abs_px + cfg.rel * mag)  # > 1: disagrees beyond what depth error explains
+    use = valid & ok
+    disagree = use & (r > 1.0)
+    out = disagree
+    if cfg.relative_factor > 0 and use.any():
+        # where the whole depth map is poor, static pixels disagree everywhere: only pixels far
+        # worse than the frame's typical disagreement are movers
+        out = disagree & (r > cfg.relative_factor * float(np.median(r[use])))
+    return out, disagree
 
 
 def flow_mover_mask(flow, valid, depth_kf, T_cur_kf, K, cfg: FlowMaskConfig) -> np.ndarray:
     """Cleaned mover mask in keyframe pixels."""
-    return clean_mask(flow_disagreement(flow, valid, depth_kf, T_cur_kf, K, cfg), cfg)
+    return clean_mask(flow_disagreement(flow, valid, depth_kf, T_cur_kf, K, cfg)[0], cfg)
 
 
 def carry_mask(mask_kf: np.ndarray, flow: np.ndarray, close_px: int = 5) -> np.ndarray:

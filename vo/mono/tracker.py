@@ -161,10 +161,10 @@ class FlowTracker:
         return None
 
     def _disagreement(self, flow, valid, T_cur_kf) -> tuple[float, np.ndarray]:
-        """(share of flow-valid keyframe pixels with depth that disagree with the rigid flow, the raw mask)."""
-        raw = flow_disagreement(flow, valid, self.kf_depth, T_cur_kf, self.K, self.mono.mask)
+        """(share of flow-valid keyframe pixels with depth that disagree with the rigid flow, the raw mover mask)."""
+        raw, disagree = flow_disagreement(flow, valid, self.kf_depth, T_cur_kf, self.K, self.mono.mask)
         n = int((valid & (self.kf_depth > 0)).sum())
-        return float(raw.sum()) / max(n, 1), raw
+        return float(disagree.sum()) / max(n, 1), raw
 
     def estimate(self, m: Matches) -> tuple[_Choice | None, str]:
         """The motion model chosen for these matches, or (None, why none held)."""
