@@ -9,7 +9,8 @@
            RGB-D odometry chained frame to frame on the same frames (the baseline); the direct
            aligner chained frame to frame for context.
 3. mono    monocular --depth net with a checkpoint on 7-Scenes and/or KITTI 07: Sim(3) ATE of scvo
-           against PoseNet-only chaining (PoseNet T_prev_cur multiplied frame to frame).
+           (--pose flow, both, align, posenet) against PoseNet-only chaining (PoseNet T_prev_cur
+           multiplied frame to frame); benches/exp_mono.py has the flow tracker's full comparison.
 
     .venv/bin/python benches/exp_vo.py --only synth,7scenes
     .venv/bin/python benches/exp_vo.py --only mono --ckpt-7scenes runs/7s/best.ckpt --mono-size-7scenes 160x128 \\
@@ -194,7 +195,8 @@ def exp_mono(args, out: Path) -> dict:
               f"(model {predictor.size[0]}x{predictor.size[1]}); ATE Sim(3), 0.02 s association")
         rows = []
         for label, ov in (
-            ("scvo --depth net --pose both (PoseNet + alignment, Sim(3) graph)", {}),
+            ("scvo --depth net --pose flow (flow + E/PnP, DepthNet scale; the default)", {"pose": "flow"}),
+            ("scvo --depth net --pose both (PoseNet + alignment, Sim(3) graph)", {"pose": "both"}),
             ("scvo --depth net --pose align (constant velocity + alignment)", {"pose": "align"}),
             ("scvo --depth net --pose posenet (keyframe graph over PoseNet)", {"pose": "posenet"}),
         ):
