@@ -9,8 +9,10 @@ current keyframe (which has DepthNet depth):
 2. motion, chosen by the criterion of ``MotionConfig`` (recorded per frame as ``model``):
    ``essential`` (5-point RANSAC + recoverPose, the step's length from the DepthNet depth of the
    triangulated inliers, ``vo.mono.scale``) when the rotation-compensated parallax and the inlier
-   ratio suffice and the depth gives a scale; else ``pnp`` (PnP-RANSAC on the keyframe's depth);
-   else ``posenet`` (PoseNet's frame-to-frame pose, computed only then), else
+   ratio suffice and the depth gives a scale; with less parallax ``rotation_pnp`` (E's rotation,
+   the translation from the keyframe depth); else ``pnp`` (PnP-RANSAC on the keyframe's depth, kept
+   when its rotation agrees with the translation-free rotation of the bearings, else that rotation
+   with the translation from the depth, again ``rotation_pnp``); else ``posenet`` (PoseNet's frame-to-frame pose, computed only then), else
    ``constant_velocity`` (the frame counts as lost);
 3. movers: keyframe pixels whose flow disagrees with the rigid flow of that pose
    (``vo.mono.movers``); when they grew, the motion is estimated once more without them; they vote
