@@ -58,8 +58,17 @@ class DepthDecoder(nn.Module):
             x = self.upconv1[i](x)
             # at inference only the full-resolution head runs
             if i < self.num_scales and (all_scales or i == 0):
-                out.append(torch.sigmoid(self.dispconv[i](x)))
+                out.append(self._head(i, x))
         return out[::-1]  # finest first
+
+    def _head(self, i: int, x: torch.Tensor) -> torch.Tensor:
+        if not torch.is_autocast_enabled(x.device.type):
+            return torch.sigmoid(self.dispconv[i](x))
+        # under autocast the head runs in float32: a bf16 output keeps ~3 significant digits, which
+        # quantises depth and the normals taken from its finite differences (measured under CPU bf16:
+        # L_N and L_ERN drifting 3-10 % above the float32 run, benches/check_bf16_curve.py)
+        with torch.autocast(x.device.type, enabled=False):
+            return torch.sigmoid(self.dispconv[i](x.float()))
 
 
 class DepthNet(nn.Module):
