@@ -222,6 +222,9 @@ def _remove_if_no_checkpoint(out_dir: Path, created: bool) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
+
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads libgomp (see scvo depth)
     overrides_from_args(args)  # option errors (sizes, --set, --rerun) first, before anything heavy
     if not args.print_config:  # printing a config needs none of its files
         _check_paths(args)
