@@ -36,8 +36,9 @@ class OptimConfig:
     device: Literal["auto", "cpu", "cuda"] = "auto"
     threads: int = 0  # torch intra-op threads; 0 = torch's default
     amp: bool = True  # mixed precision (float16 autocast + GradScaler) on CUDA; ignored on CPU
-    # CPU only: "bfloat16" autocasts the networks (the losses stay float32). Fast only where the CPU
-    # has native bf16 (AMX / AVX512-BF16); on an AVX2-only CPU it measured ~10x slower (benches/bench_train.py)
+    # CPU only: "bfloat16" autocasts the networks (their depth heads and the losses stay float32). Fast
+    # only where the CPU has native bf16 (AMX / AVX512-BF16); emulated on an AVX2-only CPU it measured
+    # 6-10x slower per step (benches/check_bf16_curve.py, benches/bench_train.py --variants scvo_bf16)
     cpu_precision: Literal["float32", "bfloat16"] = "float32"
     # CPU only: conv weights and inputs in channels-last layout. Off by default: measured no faster on an
     # AVX2 CPU (V3 320x256 batch 4: 1.14x the reference's CPU time with it, 1.08x without; benches/bench_train.py)
