@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import vo  # noqa: E402,F401
-from depth.config import apply_overrides  # noqa: E402
+from scvo_base.config import apply_overrides  # noqa: E402
 from sequences import open_sequence  # noqa: E402
 from sequences.evaluation import evaluate_trajectory  # noqa: E402
 from sequences.trajectory import Trajectory  # noqa: E402

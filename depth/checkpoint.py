@@ -32,7 +32,8 @@ from typing import Any
 
 import torch
 
-from depth.config import ModelConfig, config_from_dict, config_to_dict
+from depth.config import ModelConfig
+from scvo_base.config import config_from_dict, config_to_dict
 from depth.depth_net import DepthNet
 from depth.errors import CheckpointError
 from depth.pose_net import PoseNet

@@ -1,20 +1,11 @@
 """The networks' typed config, ``ModelConfig`` (saved in every checkpoint).
 
-The dataclass <-> YAML helpers moved to ``scvo_base.config`` (the bottom of the dependency graph);
-they are re-exported here while the remaining importers switch.
+The dataclass <-> YAML helpers (load/save/overrides) live in ``scvo_base.config``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-
-from scvo_base.config import (  # noqa: F401  (re-exported for a transition)
-    apply_overrides,
-    config_from_dict,
-    config_to_dict,
-    load_config,
-    save_config,
-)
 
 
 @dataclasses.dataclass

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from depth.checkpoint import Checkpoint, load_checkpoint
-from depth.config import config_to_dict
+from scvo_base.config import config_to_dict
 from depth.depth_net import DepthNet
 from depth.pose_net import PoseNet
 

@@ -124,7 +124,7 @@ def write_depth_folder(
     import cv2
     from tqdm import tqdm
 
-    from depth.config import config_to_dict
+    from scvo_base.config import config_to_dict
 
     out_dir = Path(out_dir)
     ids = [str(f) for f in frame_ids]

@@ -308,3 +308,16 @@ def dataset_camera_for_path(path: str | os.PathLike) -> DatasetCamera | None:
 def warn_guess(message: str, stacklevel: int = 4) -> None:
     """Announce a guess; the default stacklevel points at the caller of ``open_sequence``."""
     warnings.warn(message, GuessWarning, stacklevel=stacklevel)
+
+
+def require_stated_intrinsics(sequence, accept_guessed: bool = False, needed_for: str = "the VO") -> None:
+    """The one rule for guessed intrinsics (``scvo run``, ``scvo adapt``, ``vo.run_vo``): a
+    ValueError when the sequence states no K (it was guessed from a field of view) unless
+    ``accept_guessed`` — a guessed K silently bends every pose and every warp."""
+    sensor = getattr(sequence, "sensor", None)
+    if str(getattr(sensor, "K_source", "")).startswith("guess") and not accept_guessed:
+        raise ValueError(
+            f"{sequence.path}: no intrinsics found (cam.txt, calib.txt, sequence.yaml); {needed_for} needs them: "
+            "pass --intrinsics fx,fy,cx,cy (or a file with a 3x3 K), or --guess-intrinsics to accept a "
+            f"{sensor.fov_deg:g} deg field-of-view guess"
+        )

@@ -38,8 +38,12 @@ def plot_trajectories(
     time_label: str = "time [s]",
     ate_rmse: float | None = None,
     dpi: int = 110,
+    unit: str = "m",
 ) -> Path:
     """Write the evaluation figure for (N, 3) positions at (N,) stamps; returns the path.
+
+    ``unit`` labels the axes: "m" for metric poses, e.g. "network units" for a monocular run
+    that no ground truth has scaled.
 
     Left: the top view (the plane of largest extent, equal aspect, start marked) and, when given,
     the per-pose ATE over time. Right: x, y, z over time. Ground truth and errors are optional.
@@ -73,8 +77,8 @@ def plot_trajectories(
     ax_top.plot(est[:, a], est[:, b], color=EST_COLOR, lw=1.3, label=est_label)
     ax_top.plot(est[0, a], est[0, b], "o", color="tab:green", ms=7, label="start", zorder=5)
     ax_top.plot(est[-1, a], est[-1, b], "s", color="tab:red", ms=6, label="end", zorder=5)
-    ax_top.set_xlabel(f"{AXIS_NAMES[a]} [m]")
-    ax_top.set_ylabel(f"{AXIS_NAMES[b]} [m]")
+    ax_top.set_xlabel(f"{AXIS_NAMES[a]} [{unit}]")
+    ax_top.set_ylabel(f"{AXIS_NAMES[b]} [{unit}]")
     ax_top.set_aspect("equal", adjustable="datalim")
     ax_top.grid(True, alpha=0.3)
     ax_top.legend(loc="best", fontsize=9)
@@ -87,9 +91,9 @@ def plot_trajectories(
         ax_err = fig.add_subplot(gs[2, 0])
         ax_err.plot(t_rel, err, color="tab:red", lw=1.0, label="ATE")
         rmse = float(np.sqrt(np.mean(err**2))) if ate_rmse is None else ate_rmse
-        ax_err.axhline(rmse, color="k", lw=0.8, ls=":", label=f"RMSE {rmse:.4g} m")
+        ax_err.axhline(rmse, color="k", lw=0.8, ls=":", label=f"RMSE {rmse:.4g} {unit}")
         ax_err.set_xlabel(time_label)
-        ax_err.set_ylabel("ATE [m]")
+        ax_err.set_ylabel(f"ATE [{unit}]")
         ax_err.set_ylim(bottom=0)
         ax_err.grid(True, alpha=0.3)
         ax_err.legend(loc="upper left", fontsize=9)
@@ -100,7 +104,7 @@ def plot_trajectories(
         if gt is not None:
             ax.plot(t_rel, gt[:, k], color=GT_COLOR, lw=1.6, ls="--", label=gt_label)
         ax.plot(t_rel, est[:, k], color=EST_COLOR, lw=1.2, label=est_label)
-        ax.set_ylabel(f"{AXIS_NAMES[k]} [m]")
+        ax.set_ylabel(f"{AXIS_NAMES[k]} [{unit}]")
         ax.grid(True, alpha=0.3)
         if k == 0:
             ax.legend(loc="best", fontsize=9)

@@ -96,7 +96,7 @@ def resolve_warm_start(spec: str) -> str:
 def train_config(sequence: str, out_dir: str | Path, cfg: AdaptConfig):
     """The ``TrainConfig`` an adaptation runs (the trainer's defaults where adaptation has no say)."""
     from depth.checkpoint import load_checkpoint
-    from depth.config import config_to_dict
+    from scvo_base.config import config_to_dict
     from training.config import resolve_config
 
     warm = resolve_warm_start(cfg.warm_start)
@@ -140,7 +140,7 @@ def adapt(sequence: str | Path, out_dir: str | Path, cfg: AdaptConfig | None = N
     """Adapt a model to ``sequence`` in ``out_dir`` (see the module docstring); resumes an earlier
     adaptation in ``out_dir``. Returns where the model is and what was trained."""
     from depth.checkpoint import INFERENCE_NAME, load_checkpoint
-    from depth.config import load_config, save_config
+    from scvo_base.config import load_config, save_config
     from training.checkpointing import LAST
     from training.distributed import shutdown_distributed
     from training.trainer import Trainer

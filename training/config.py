@@ -20,7 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from depth.config import ModelConfig, apply_overrides, config_from_dict, config_to_dict, load_config
+from depth.config import ModelConfig
+from scvo_base.config import apply_overrides, config_from_dict, config_to_dict, load_config
 from training.data.config import DataConfig
 from training.objective import LossConfig
 

@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from depth.checkpoint import save_checkpoint
-from depth.config import config_to_dict, save_config
+from scvo_base.config import config_to_dict, save_config
 from depth.geometry import pose_vec_to_mat
 from training import distributed as D
 from training.checkpointing import BEST, LAST, resume_state, snapshot, write_checkpoint

@@ -140,7 +140,9 @@ def evaluate_run(
         from sequences.plot import plot_trajectories
 
         with outputs.atomic_output(out_dir / outputs.PLOT) as tmp:
-            plot_trajectories(tmp, traj.timestamps, traj.positions, title=f"scvo run {sequence.name}")
+            # Monocular poses carry the network's depth unit until a ground truth scales them.
+            unit = "network units" if cfg.depth == "net" else "m"
+            plot_trajectories(tmp, traj.timestamps, traj.positions, title=f"scvo run {sequence.name}", unit=unit)
     static = Path(sequence.path) / "scene_static.ply"
     if mesh is not None and cfg.output.map_eval and static.is_file() and len(mesh.triangles):
         registration = map_registration(sequence, traj, frame_indices, alignment, cfg.graph.use_sim3)

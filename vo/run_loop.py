@@ -409,16 +409,11 @@ def open_for_vo(path: str | os.PathLike, cfg: VOConfig, **options):
 
 
 def check_intrinsics(sequence, accept_guessed: bool = False) -> None:
-    """A ValueError when the sequence states no intrinsics (its K is a field-of-view guess) unless
-    ``accept_guessed`` (``VOConfig.accept_guessed_intrinsics``): a guessed K silently bends every pose."""
-    sensor = getattr(sequence, "sensor", None)
-    source = str(getattr(sensor, "K_source", ""))
-    if source.startswith("guess") and not accept_guessed:
-        raise ValueError(
-            f"{sequence.path}: no intrinsics found (cam.txt, calib.txt, sequence.yaml); the VO needs them: pass "
-            "--intrinsics fx,fy,cx,cy (or a file with a 3x3 K), or --guess-intrinsics to accept a "
-            f"{sensor.fov_deg:g} deg field-of-view guess"
-        )
+    """A ValueError when the sequence states no intrinsics unless ``accept_guessed``
+    (``VOConfig.accept_guessed_intrinsics``); the rule is ``sequences.intrinsics.require_stated_intrinsics``."""
+    from sequences.intrinsics import require_stated_intrinsics
+
+    require_stated_intrinsics(sequence, accept_guessed, "the VO")
 
 
 def build_predictor(cfg: VOConfig):

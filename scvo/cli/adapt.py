@@ -89,12 +89,12 @@ def check_intrinsics(path, options: dict, guess_ok: bool) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", GuessWarning)
         seq = open_sequence(path, **{**options, "load_depth": False})
-    if seq.sensor.K_source.startswith("guess") and not guess_ok:
-        raise CliError(
-            f"{path}: no intrinsics found (cam.txt, calib.txt, sequence.yaml); adaptation needs them: pass "
-            "--intrinsics fx,fy,cx,cy (or a file with a 3x3 K), or --guess-intrinsics to accept a "
-            f"{seq.sensor.fov_deg:g} deg field-of-view guess"
-        )
+    from sequences.intrinsics import require_stated_intrinsics
+
+    try:
+        require_stated_intrinsics(seq, guess_ok, "adaptation")
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
 
 
 def run(args: argparse.Namespace) -> int:

@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", metavar="CKPT", help="scvo checkpoint (DepthNet + PoseNet) for --depth net / --pose posenet|both")
     parser.add_argument("--depth", choices=("sensor", "net"), help="depth source (default: net with --checkpoint, else sensor)")
     parser.add_argument("--pose", choices=("posenet", "align", "both", "flow"),
-                        help="initial pose and refinement (default: both with --depth net, else align); flow: optical "
+                        help="initial pose and refinement (default: flow with --depth net, else align); flow: optical "
                              "flow + essential matrix / PnP, scale from DepthNet (vo.mono)")
     parser.add_argument("--aligner", choices=("direct", "open3d"), help="frame aligner (default direct, chosen by measurement)")
     parser.add_argument("--config", metavar="FILE.yaml", help="a VOConfig YAML (e.g. a previous run's config.yaml)")

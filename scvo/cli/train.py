@@ -232,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         import yaml
 
-        from depth.config import config_to_dict
+        from scvo_base.config import config_to_dict
 
         print(yaml.safe_dump(config_to_dict(cfg), sort_keys=False), end="")
         return 0

@@ -14,7 +14,8 @@ from depth.checkpoint import (
     save_checkpoint,
     save_inference_checkpoint,
 )
-from depth.config import ModelConfig, config_to_dict
+from depth.config import ModelConfig
+from scvo_base.config import config_to_dict
 from depth.depth_net import DepthNet
 from depth.pose_net import PoseNet
 

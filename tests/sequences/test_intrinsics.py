@@ -173,3 +173,16 @@ def test_distortion_and_transform_validation():
     assert T.shape == (4, 4) and T[0, 3] == 0.1
     with pytest.raises(SequenceError, match="not a rigid transform"):
         intr.as_transform(np.diag([2.0, 1, 1, 1]), "x")
+
+
+def test_require_stated_intrinsics_is_the_one_rule():
+    from types import SimpleNamespace
+
+    from sequences.intrinsics import require_stated_intrinsics
+
+    guessed = SimpleNamespace(path="clip.mp4", sensor=SimpleNamespace(K_source="guess (fov)", fov_deg=60.0))
+    stated = SimpleNamespace(path="seq", sensor=SimpleNamespace(K_source="cam.txt", fov_deg=60.0))
+    with pytest.raises(ValueError, match=r"clip.mp4: no intrinsics found.*adaptation needs them.*60 deg"):
+        require_stated_intrinsics(guessed, False, "adaptation")
+    require_stated_intrinsics(guessed, True)
+    require_stated_intrinsics(stated, False)

@@ -54,3 +54,26 @@ def test_plot_without_ground_truth_and_bad_inputs(tmp_path):
         plot_trajectories(tmp_path / "x.png", t[1:], p)
     with pytest.raises(ValueError, match="3 ATE errors for 50 poses"):
         plot_trajectories(tmp_path / "x.png", t, p, p, np.zeros(3))
+
+
+def test_axes_carry_the_unit_given(tmp_path, monkeypatch):
+    """A monocular run without ground truth labels its axes in network units, not metres."""
+    import matplotlib.figure
+
+    labels = []
+    real_savefig = matplotlib.figure.Figure.savefig
+
+    def savefig(fig, *args, **kwargs):
+        labels.extend(ax.get_ylabel() for ax in fig.axes)
+        labels.extend(ax.get_xlabel() for ax in fig.axes)
+        return real_savefig(fig, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", savefig)
+    t = np.linspace(0, 1, 10)
+    p = np.stack([t, 2 * t, 0 * t], axis=1)
+    plot_trajectories(tmp_path / "mono.png", t, p, unit="network units")
+    assert any("[network units]" in s for s in labels)
+    assert not any("[m]" in s for s in labels)
+    labels.clear()
+    plot_trajectories(tmp_path / "metric.png", t, p)
+    assert any("[m]" in s for s in labels)

@@ -74,4 +74,4 @@ def test_two_processes_match_one_with_double_batch(synth_dir, tmp_path):
 
     ckpt = load_checkpoint(tmp_path / "ddp" / "last.ckpt")
     assert ckpt.extra["world_size"] == 2 and ckpt.extra["iteration"] == 3
-    assert sorted(p.name for p in (tmp_path / "ddp").iterdir()) == ["config.yaml", "last.ckpt", "metrics.csv"]
+    assert sorted(p.name for p in (tmp_path / "ddp").iterdir()) == ["config.yaml", "last.ckpt", "metrics.csv", "model.ckpt"]

@@ -9,7 +9,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from depth import geometry as g
-from depth.config import config_from_dict, config_to_dict
+from scvo_base.config import config_from_dict, config_to_dict
 from training.objective import TERMS, LossConfig, active_terms, compute_objective
 
 B, H, W, R = 2, 24, 32, 2

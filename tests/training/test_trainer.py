@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from depth.checkpoint import load_checkpoint
-from depth.config import config_to_dict, load_config
+from scvo_base.config import config_to_dict, load_config
 from training.config import TrainConfig, resolve_config
 from training.metrics_log import read_metrics
 from training.trainer import NonFiniteLossError, Trainer
