@@ -85,6 +85,22 @@ def _unwrap(net: torch.nn.Module) -> torch.nn.Module:
             return net
 
 
+
+def _checked(depth_net, pose_net, model_config, training_config, metadata):
+    """What every checkpoint writer checks and records: the two (unwrapped) networks built from one
+    ModelConfig, the training config as a dict, and the metadata with creation time and torch version."""
+    depth_net, pose_net = _unwrap(depth_net), _unwrap(pose_net)
+    if not isinstance(depth_net, DepthNet) or not isinstance(pose_net, PoseNet):
+        raise TypeError(f"expected a DepthNet and a PoseNet, got {type(depth_net).__name__} and {type(pose_net).__name__}")
+    model_config = depth_net.cfg if model_config is None else model_config
+    if config_to_dict(pose_net.cfg) != config_to_dict(model_config):
+        raise ValueError("pose_net.cfg differs from model_config; build both networks from one ModelConfig")
+    if training_config is not None and not isinstance(training_config, dict):
+        training_config = config_to_dict(training_config)
+    meta = {"created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "torch_version": str(torch.__version__)}
+    meta.update(metadata or {})
+    return depth_net, pose_net, model_config, training_config, meta
+
 def save_checkpoint(
     path: str | os.PathLike,
     depth_net: DepthNet,
@@ -102,16 +118,8 @@ def save_checkpoint(
     offending entry if anything is not a tensor or plain Python value.
     """
     path = Path(path)
-    depth_net, pose_net = _unwrap(depth_net), _unwrap(pose_net)
-    if not isinstance(depth_net, DepthNet) or not isinstance(pose_net, PoseNet):
-        raise TypeError(f"expected a DepthNet and a PoseNet, got {type(depth_net).__name__} and {type(pose_net).__name__}")
-    model_config = depth_net.cfg if model_config is None else model_config
-    if config_to_dict(pose_net.cfg) != config_to_dict(model_config):
-        raise ValueError("pose_net.cfg differs from model_config; build both networks from one ModelConfig")
-    if training_config is not None and not isinstance(training_config, dict):
-        training_config = config_to_dict(training_config)
-    meta = {"created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "torch_version": str(torch.__version__)}
-    meta.update(metadata or {})
+    depth_net, pose_net, model_config, training_config, meta = _checked(
+        depth_net, pose_net, model_config, training_config, metadata)
     payload = {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
@@ -367,17 +375,8 @@ def save_inference_checkpoint(
     if encoding not in COMPACT_ENCODINGS:
         raise ValueError(f"encoding must be one of {', '.join(COMPACT_ENCODINGS)}, got {encoding!r}")
     path = Path(path)
-    depth_net, pose_net = _unwrap(depth_net), _unwrap(pose_net)
-    if not isinstance(depth_net, DepthNet) or not isinstance(pose_net, PoseNet):
-        raise TypeError(f"expected a DepthNet and a PoseNet, got {type(depth_net).__name__} and {type(pose_net).__name__}")
-    model_config = depth_net.cfg if model_config is None else model_config
-    if config_to_dict(pose_net.cfg) != config_to_dict(model_config):
-        raise ValueError("pose_net.cfg differs from model_config; build both networks from one ModelConfig")
-    if training_config is not None and not isinstance(training_config, dict):
-        training_config = config_to_dict(training_config)
-    meta = {"created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "torch_version": str(torch.__version__)}
-    meta.update(metadata or {})
+    depth_net, pose_net, model_config, training_config, meta = _checked(
+        depth_net, pose_net, model_config, training_config, metadata)
     meta["weights_encoding"] = encoding
     payload = {
         "format": FORMAT_NAME,
