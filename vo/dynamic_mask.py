@@ -37,14 +37,14 @@ import cv2
 import numpy as np
 
 from vo.align.pyramid import depth_pyramid, intrinsics_pyramid
-from vo.geometry import backproject_pixels, project, reproject_depth, sample_nearest, transform_points
+from vo.geometry import MAX_DEPTH, MIN_DEPTH, backproject_pixels, project, reproject_depth, sample_nearest, transform_points
 
 
 @dataclass
 class DynamicMaskConfig:
     ddiff_threshold: float = 0.05  # signed D_diff above which a pixel is a mover (~10 % nearer than b sees)
-    min_depth: float = 0.1  # depth units; depths outside [min, max] are not judged
-    max_depth: float = 10.0
+    min_depth: float = MIN_DEPTH  # depth units; depths outside [min, max] are not judged
+    max_depth: float = MAX_DEPTH
     edge_window_px: int = 3  # min-filter window on the other view's depth (depth-edge tolerance)
     open_px: int = 5  # opening kernel: removes edge slivers and speckle
     min_area_frac: float = 0.002  # components smaller than this fraction of the image are dropped

@@ -24,6 +24,12 @@ import numpy as np
 _MIN_Z = 1e-3
 _TOL = 1e-3
 
+# The depth range (depth units: metres for sensor depth) in which a depth is trusted, one default
+# for every stage that judges depths (aligner, moving-object mask); monocular runs replace it with
+# the checkpoint's range (vo.config.resolve).
+MIN_DEPTH = 0.1
+MAX_DEPTH = 10.0
+
 
 def _K(K) -> np.ndarray:
     K = np.asarray(K, dtype=np.float64)

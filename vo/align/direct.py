@@ -67,7 +67,7 @@ from vo.align.result import (
     pose_error,
     se3_retract,
 )
-from vo.geometry import backproject_pixels
+from vo.geometry import MAX_DEPTH, MIN_DEPTH, backproject_pixels
 
 
 @dataclass
@@ -82,8 +82,8 @@ class AlignConfig:
     # 2.96 cm on the 7-Scenes excerpt (graph + loops, in-sample), so all levels keep num_points by default
     coarse_points_factor: float = 1.0
     grad_threshold: float = 0.01  # |grad I| per pixel (I in [0, 1]) below which a point is geometric-only
-    min_depth: float = 0.1  # depth units (metres for sensor depth)
-    max_depth: float = 10.0
+    min_depth: float = MIN_DEPTH  # depth units (metres for sensor depth)
+    max_depth: float = MAX_DEPTH
     depth_edge_ratio: float = 1.1  # neighbouring depths differing more than this are a depth edge
     # residuals
     use_photometric: bool = True
