@@ -39,6 +39,7 @@ from sequences.evaluation import evaluate_trajectory  # noqa: E402
 from sequences.trajectory import Trajectory  # noqa: E402
 from vo.config import VOConfig  # noqa: E402
 from vo.pipeline import run_vo  # noqa: E402
+from benches.exp_vo import chained_trajectory as chained  # noqa: E402  (one chaining for both benches)
 
 
 def _row(name: str, m: dict, wall: float, cpu: float | None = None) -> dict:
@@ -65,15 +66,6 @@ def _row(name: str, m: dict, wall: float, cpu: float | None = None) -> dict:
         row["map_mover_fraction"] = m["map"].get("mover_fraction")
         row["map_accuracy_mean_cm"] = m["map"].get("accuracy_mean_cm")
     return row
-
-
-def chained(seq, step) -> Trajectory:
-    T, prev = [np.eye(4)], None
-    for f in seq:
-        if prev is not None:
-            T.append(T[-1] @ step(prev, f))
-        prev = f
-    return Trajectory(seq.timestamps[: len(T)], np.stack(T))
 
 
 def unit_step_vo(seq) -> Trajectory:

@@ -101,6 +101,18 @@ def _checked(depth_net, pose_net, model_config, training_config, metadata):
     meta.update(metadata or {})
     return depth_net, pose_net, model_config, training_config, meta
 
+
+def _header(model_config, training_config: dict | None, meta: dict) -> dict:
+    """The entries every checkpoint file starts with (format, versions, configs, metadata)."""
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "scvo_version": _scvo_version(),
+        "model_config": config_to_dict(model_config),
+        "training_config": training_config,
+        "metadata": meta,
+    }
+
 def save_checkpoint(
     path: str | os.PathLike,
     depth_net: DepthNet,
@@ -121,12 +133,7 @@ def save_checkpoint(
     depth_net, pose_net, model_config, training_config, meta = _checked(
         depth_net, pose_net, model_config, training_config, metadata)
     payload = {
-        "format": FORMAT_NAME,
-        "format_version": FORMAT_VERSION,
-        "scvo_version": _scvo_version(),
-        "model_config": config_to_dict(model_config),
-        "training_config": training_config,
-        "metadata": meta,
+        **_header(model_config, training_config, meta),
         "depth_net": {k: v.detach().cpu() for k, v in depth_net.state_dict().items()},
         "pose_net": {k: v.detach().cpu() for k, v in pose_net.state_dict().items()},
         "extra": extra,
@@ -379,12 +386,7 @@ def save_inference_checkpoint(
         depth_net, pose_net, model_config, training_config, metadata)
     meta["weights_encoding"] = encoding
     payload = {
-        "format": FORMAT_NAME,
-        "format_version": FORMAT_VERSION,
-        "scvo_version": _scvo_version(),
-        "model_config": config_to_dict(model_config),
-        "training_config": training_config,
-        "metadata": meta,
+        **_header(model_config, training_config, meta),
         "depth_net": {},
         "pose_net": {},
         "extra": None,
