@@ -22,6 +22,7 @@ SUBCOMMANDS = [
     "demo",
     "synth",
     "eval",
+    "render",
     "train",
     "adapt",
     "eval_depth",
