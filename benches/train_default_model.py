@@ -81,6 +81,7 @@ def train_config(args, synth: list[Path]):
         "data.sequences": sequences,
         "data.num_workers": args.workers,
         "data.load_depth_gt": False,
+        "data.accept_guessed_intrinsics": True,  # DAVIS states no K: its 60 deg guess is accepted knowingly
         "data.load_masks": False,
         "data.cache_dir": str(args.work / "cache"),
         "optim.iterations": args.iterations,

@@ -47,7 +47,9 @@ def adapt_for_run(sequence, out_dir, cfg, *, minutes: float | None = None, seque
             raise ValueError("no adaptation (0 minutes) and no warm start: nothing to run the VO with")
         log(f"monocular: no --checkpoint; running the model {model} as is (no adaptation)")
     else:
-        changes = {"sequence_options": {**acfg.sequence_options, **opts}}
+        changes = {"sequence_options": {**acfg.sequence_options, **opts},
+                   # the run's rule (--guess-intrinsics) is the adaptation's
+                   "accept_guessed_intrinsics": acfg.accept_guessed_intrinsics or bool(cfg.accept_guessed_intrinsics)}
         if minutes is not None:
             changes["minutes"] = float(minutes)
         acfg = dataclasses.replace(acfg, **changes)

@@ -310,14 +310,15 @@ def warn_guess(message: str, stacklevel: int = 4) -> None:
     warnings.warn(message, GuessWarning, stacklevel=stacklevel)
 
 
-def require_stated_intrinsics(sequence, accept_guessed: bool = False, needed_for: str = "the VO") -> None:
-    """The one rule for guessed intrinsics (``scvo run``, ``scvo adapt``, ``vo.run_vo``): a
-    ValueError when the sequence states no K (it was guessed from a field of view) unless
-    ``accept_guessed`` — a guessed K silently bends every pose and every warp."""
+def require_stated_intrinsics(sequence, accept_guessed: bool = False, needed_for: str = "the VO", remedy: str | None = None) -> None:
+    """The one rule for guessed intrinsics (``scvo run``, ``scvo adapt``, ``scvo train``,
+    ``vo.run_vo``, ``training``'s data): a ValueError when the sequence states no K (it was guessed
+    from a field of view) unless ``accept_guessed`` — a guessed K silently bends every pose and
+    every warp. ``remedy``: how to state K where ``--intrinsics`` is not the way."""
     sensor = getattr(sequence, "sensor", None)
     if str(getattr(sensor, "K_source", "")).startswith("guess") and not accept_guessed:
+        remedy = remedy or "pass --intrinsics fx,fy,cx,cy (or a file with a 3x3 K)"
         raise ValueError(
             f"{sequence.path}: no intrinsics found (cam.txt, calib.txt, sequence.yaml); {needed_for} needs them: "
-            "pass --intrinsics fx,fy,cx,cy (or a file with a 3x3 K), or --guess-intrinsics to accept a "
-            f"{sensor.fov_deg:g} deg field-of-view guess"
+            f"{remedy}, or --guess-intrinsics to accept a {sensor.fov_deg:g} deg field-of-view guess"
         )

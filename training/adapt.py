@@ -49,6 +49,7 @@ class AdaptConfig:
     seed: int = 0
     checkpoint_every: int = 25  # iterations between last.ckpt writes (what an interruption can lose)
     sequence_options: dict[str, Any] = field(default_factory=dict)  # for sequences.open_sequence (K, fps, ...)
+    accept_guessed_intrinsics: bool = False  # a sequence without stated K is refused unless True (--guess-intrinsics)
     train_set: dict[str, Any] = field(default_factory=dict)  # dotted TrainConfig keys set last (scvo adapt --set)
 
     def __post_init__(self):
@@ -115,6 +116,7 @@ def train_config(sequence: str, out_dir: str | Path, cfg: AdaptConfig):
         "data.val_split": "none",
         "data.load_depth_gt": False,  # adaptation never looks at ground truth
         "data.load_masks": False,
+        "data.accept_guessed_intrinsics": cfg.accept_guessed_intrinsics,
         "data.frame_skip": cfg.frame_skip,
         "data.num_workers": cfg.workers,
         "loss.mode": cfg.resolved_mode,

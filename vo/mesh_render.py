@@ -27,7 +27,7 @@ import numpy as np
 
 from vo import outputs
 
-MESH_PNG = "mesh.png"
+MESH_PNG = outputs.MESH_PNG
 DEFAULT_HFOV_DEG = 60.0  # the intrinsics guess of sequences.intrinsics when a run states none
 
 

@@ -7,6 +7,7 @@ asked, each file complete or absent.
     DIR/keyframes.txt     TUM, the keyframes' optimised poses
     DIR/graph.json        keyframes (id, frame index, timestamp, reason, scale) and pose-graph edges
     DIR/mesh.ply, DIR/cloud.ply   the TSDF map (moving objects left out)
+    DIR/mesh.png                  the map rendered headless from two views (scvo render)
     DIR/metrics.json      frames, frames_tracked, frames_lost, fps, timings_ms, ate/rpe, map, ...;
                           written last: a folder without it holds an unfinished run
     DIR/trajectory.png    estimate vs ground truth (or the estimate alone)
@@ -36,7 +37,8 @@ CLOUD = "cloud.ply"
 METRICS = "metrics.json"
 CONFIG = "config.yaml"
 PLOT = "trajectory.png"
-RUN_OUTPUTS = (CONFIG, TRAJECTORY, KEYFRAMES, GRAPH, MESH, CLOUD, PLOT, METRICS)
+MESH_PNG = "mesh.png"  # the map ray-cast from two views (vo.mesh_render)
+RUN_OUTPUTS = (CONFIG, TRAJECTORY, KEYFRAMES, GRAPH, MESH, CLOUD, PLOT, MESH_PNG, METRICS)
 _PARTIAL = ".partial"  # temporary names: DIR/.<name>.partial<suffix> (and <name>.tmp of other writers)
 
 

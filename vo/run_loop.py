@@ -8,7 +8,8 @@ thin wrapper). Per frame (``VisualOdometry.process``):
 3. tracking against the current keyframe (``vo.tracker.Tracker``: dense direct alignment, the
    moving-object mask, tracking-quality checks); a lost frame keeps a finite pose and repeated
    losses start a new keyframe, re-anchored by a weak edge and by alignment against recent
-   keyframes; a frame lost right after a good one makes that one a keyframe ("rescue");
+   keyframes; a frame lost (or only "degraded", ``TrackOutcome.degraded``) right after a good one
+   makes that one a keyframe ("rescue") and is tracked again against it;
 4. keyframe decision (motion / overlap / inliers, ``vo.keyframes``); a new keyframe gets DepthNet
    (monocular) or the sensor depth and its edges (``vo.keyframing.KeyframeGraph``);
 5. live TSDF fusion of keyframes a few keyframes late (``vo.mapping.LiveMap``, for rerun's map),
@@ -23,7 +24,7 @@ The tracker (``make_tracker``) is the one stage a different method can replace (
 monocular flow tracker); the loop uses only this interface of it:
 ``track(image, depth | None, T_prev_cur_posenet | None, timer) -> vo.tracker.TrackOutcome``,
 ``set_keyframe(image, depth, K, median_depth, exclude_mask, aligner=, prev_mask=)``,
-``keyframe_mover_votes() -> mask | None``, and the read-only ``consecutive_lost``,
+``keyframe_mover_votes() -> mask | None``, ``keyframe_depth_scale(image, depth) -> float``, and the read-only ``consecutive_lost``,
 ``median_depth``, ``posenet_fallbacks``.
 """
 
@@ -160,6 +161,10 @@ class VisualOdometry:
         if got is None:
             return False
         depth, net_desc = got
+        if self.monocular:  # into the current keyframe's units as far as the tracker trusts geometry
+            c = self.tracker.keyframe_depth_scale(frame.image, depth)
+            if c != 1.0:
+                depth = depth * np.float32(c)
         kf: NewKeyframe = self.keyframes.add(
             frame, depth, T_prev_new, reason, result, mask_cur, self.tracker.keyframe_mover_votes(), net_desc, self.n
         )
@@ -216,7 +221,7 @@ class VisualOdometry:
                 T_prev_cur_pn = self._posenet_on_demand(image, self.prev.frame.image)  # a fallback only
             outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
             self.frames_since_kf += 1
-            if outcome.lost and self._rescue_keyframe():
+            if (outcome.lost or outcome.degraded) and self._rescue_keyframe():
                 # the previous frame is the keyframe now: track against it
                 outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
                 self.frames_since_kf = 1
@@ -262,7 +267,11 @@ class VisualOdometry:
             return keyframe_reason(outcome.T_kf_cur, None, None, self.frames_since_kf, median, kc)
         r = outcome.result
         inl = r.inlier_ratio if r.method == "direct" else None
-        return keyframe_reason(outcome.T_kf_cur, r.valid_ratio, inl, self.frames_since_kf, median, kc)
+        reason = keyframe_reason(outcome.T_kf_cur, r.valid_ratio, inl, self.frames_since_kf, median, kc)
+        hint = getattr(outcome, "keyframe_hint", None)  # the tracker's own criterion (flow: E's inliers)
+        if reason is None and hint is not None and self.frames_since_kf >= kc.min_frames:
+            reason = hint
+        return reason
 
     def _record(self, frame, T_kf_cur: np.ndarray, status: str, mask_cur) -> None:
         kf = self.kf_id
@@ -341,6 +350,10 @@ class VisualOdometry:
                 )
             with self.timer.stage("write"):
                 write_map(self.out, mesh, fusion, self.cfg.output)
+                if self.cfg.output.write_mesh and self.cfg.output.plots and len(mesh.triangles):
+                    from vo.mesh_render import write_mesh_png
+
+                    write_mesh_png(self.out, K=self.K, image_size=self.seq.size)
         metrics.update(self._metrics(records, interrupted))
         if self.mono_log is not None:
             metrics["mono"] = self.mono_log.summary()

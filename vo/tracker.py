@@ -42,6 +42,9 @@ class TrackOutcome:
     masks: DynamicMasks | None = None
     mask_cur: np.ndarray | None = None  # movers in the current frame (what the frame's fusion leaves out)
     realigned: bool = False
+    # The pose came from a fallback while the previous frame tracked well (the flow tracker: no
+    # geometric model held): the loop makes the previous frame a keyframe and tracks again.
+    degraded: bool = False
 
     @property
     def lost(self) -> bool:
@@ -120,6 +123,10 @@ class Tracker:
         with _maybe(timer, "keyframe"):
             self.kf_exclude = used | votes
             self.aligner.set_keyframe(self.kf_image, self.kf_depth, self.K, self.kf_exclude)
+
+    def keyframe_depth_scale(self, image, depth) -> float:
+        """Factor for a new keyframe's depth (the direct tracker takes depth as it comes: 1)."""
+        return 1.0
 
     def keyframe_mover_votes(self) -> np.ndarray | None:
         """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the

@@ -72,6 +72,7 @@ def adapt_config(args: argparse.Namespace):
     if "K" in opts:
         opts["K"] = opts["K"].tolist()
     kw["sequence_options"] = opts
+    kw["accept_guessed_intrinsics"] = bool(args.guess_intrinsics)
     if args.set:
         from scvo.cli.run import parse_overrides
 

@@ -90,6 +90,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache-dir", metavar="DIR", help="decoded-frame cache (default $SCVO_CACHE_DIR or ~/.cache/scvo)")
     parser.add_argument("--pseudo-depth", metavar="SPEC", help="teacher: synthetic | folder:PATH | torchscript:FILE | onnx:FILE")
     parser.add_argument("--compute-pseudo-depth", action="store_true", help="run the teacher for frames without pseudo-depth")
+    parser.add_argument("--guess-intrinsics", action="store_true",
+                        help="accept a field-of-view guess of K for sequences that state none (as scvo run)")
     parser.add_argument("--imagenet-encoder", metavar="FILE", help="torchvision-format ResNet state dict for both encoders")
     parser.add_argument("--init-checkpoint", metavar="CKPT", help="start from a checkpoint's weights (new optimiser)")
     parser.add_argument("--rerun", nargs="+", metavar="save FILE|off",
@@ -157,6 +159,8 @@ def overrides_from_args(args: argparse.Namespace) -> dict:
             out[key] = value
     if args.compute_pseudo_depth:
         out["data.pseudo_depth.compute_missing"] = True
+    if args.guess_intrinsics:
+        out["data.accept_guessed_intrinsics"] = True
     if args.quiet:
         out["log.progress"] = False
     rerun = _rerun_path(args.rerun)

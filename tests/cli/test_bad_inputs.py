@@ -443,3 +443,21 @@ def test_library_bounds_sizes_too(tmp_path):
     assert not (tmp_path / "big").exists()
     with pytest.raises(SequenceError, match="option size: 100000x100000 is too large"):
         open_sequence(tmp_path, size=(100000, 100000))
+
+
+def test_train_refuses_guessed_intrinsics_like_run(audit_seq, tmp_path, capfd):
+    """One rule for guessed intrinsics in run, adapt and train, enforced in the library (training's
+    data builder): a sequence that states no K is refused unless --guess-intrinsics."""
+    seq = _copy_seq(Path(audit_seq), tmp_path / "no_k")
+    for name in ("cam.txt", "sequence.yaml"):
+        (seq / name).unlink(missing_ok=True)
+    argv = ["train", "--data", seq, "--out", tmp_path / "r", "--mode", "v1", "--size", "64x64", "--iterations", "1",
+            "--workers", "0", "--device", "cpu", "--cache-dir", tmp_path / "frames", "--set", "data.static_filter.measure=none",
+            "--quiet"]
+    rc, _, err = _call(capfd, argv)
+    line = _one_line_error(rc, err, "no intrinsics found")
+    assert "training needs them" in line and "--guess-intrinsics" in line and "options: {K:" in line
+    assert not (tmp_path / "r").exists()
+    rc, _, err = _call(capfd, [*argv, "--guess-intrinsics"])
+    assert rc == 0, err
+    assert (tmp_path / "r" / "model.ckpt").exists()

@@ -32,8 +32,15 @@ def cache_sequences(cfg: DataConfig, progress: bool = True, open_fn=None) -> tup
     open_fn = open_fn or (lambda spec: _open(spec, cfg))
     root = Path(cfg.cache_dir) if cfg.cache_dir else default_cache_root()
     opened, cached = [], []
+    from sequences.intrinsics import require_stated_intrinsics
+
     for spec in cfg.sequences:
         seq = open_fn(spec)
+        require_stated_intrinsics(
+            seq, cfg.accept_guessed_intrinsics, "training",
+            remedy="put a cam.txt (3x3 K) beside the frames or set the sequence's options K "
+                   "(data.sequences: [{path: ..., options: {K: [fx, fy, cx, cy]}}])",
+        )
         opened.append(seq)
         cached.append(build_frame_cache(seq, root, cfg.cache_size(), cfg.resize, threads=max(1, cfg.num_workers),
                                         progress=progress))

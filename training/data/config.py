@@ -107,6 +107,10 @@ class DataConfig:
     cache_scale: float = 0.0  # cache at training size x this; 0 = augment.scale_max (crops keep detail)
     num_workers: int = 2
     seed: int = 0
+    # A sequence that states no intrinsics (K guessed from a field of view) is refused, as by
+    # ``scvo run`` (``sequences.intrinsics.require_stated_intrinsics``): a guessed K bends every warp
+    # the losses make. True (``scvo train/adapt --guess-intrinsics``) accepts the guess.
+    accept_guessed_intrinsics: bool = False
 
     def __post_init__(self):
         self.sequences = [s if isinstance(s, SequenceSpec) else SequenceSpec(path=str(s)) for s in self.sequences]

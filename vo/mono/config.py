@@ -131,4 +131,31 @@ class MonoConfig:
     # Pose-graph information of a flow edge (before EdgeConfig's floors): these sigmas.
     trans_sigma_ratio: float = 0.01
     rot_sigma_deg: float = 0.3
+    # A frame no geometric model holds for (PoseNet or constant velocity would be used) makes the
+    # previous, geometrically tracked frame a keyframe and is tracked again against it (the
+    # loop's "rescue"): the keyframe edge then comes from geometry, not from the fallback.
+    # 7-Scenes 0-499 (weak checkpoint): every PoseNet-fallback stretch ended in a keyframe edge
+    # chained through PoseNet, 40-110 deg off in direction.
+    rescue_on_fallback: bool = True
+    # A frame tracked by the essential matrix with fewer inliers than this becomes a keyframe
+    # ("inliers"): the flow from the keyframe is degrading (blur, perspective) and the next frames
+    # would fall back to PoseNet (0: off). Tuned on 7-Scenes 0-199 and KITTI 07 0-79 (weak
+    # checkpoints, benches/exp_mono.py): ATE 0 / 0.6 / 0.7 / 0.8 -> 7.24 / 6.99 / 6.81 / 6.24 cm and
+    # 0.538 / 0.538 / 0.538 / 0.573 m (KITTI's E inlier ratios are 0.78-0.93).
+    keyframe_min_inlier_ratio: float = 0.7
+    # Each new keyframe's DepthNet depth is multiplied by c = c_geo ** keyframe_scale_memory, where
+    # c_geo brings it into the previous keyframe's units through the tracked matches
+    # (``scale.keyframe_depth_correction``: classical scale propagation, precise from keyframe to
+    # keyframe but drifting) and c = 1 trusts the network's own scale (drift-free but, with a
+    # weakly trained DepthNet, 20-30 % off from one keyframe to the next: KITTI 07's error was all
+    # in step lengths). In between, a complementary filter: high frequencies from geometry, the
+    # long-run scale from the network (a constant bias of c_geo only rescales the whole map).
+    # 0: the network scale alone. Measured (same data as above) at 0 / 0.5 / 0.8 / 1: KITTI
+    # 0.538 / 0.544 / 0.859 / 3.55 m (propagation through a weak DepthNet's compressed depth shrinks
+    # the scale at every forward step), 7-Scenes 7.2 / 7.2 / 6.6 / 5.6 cm: off by default.
+    keyframe_scale_memory: float = 0.0
     overlay_frames: int = 6  # masks_overlay/*.png written for this many frames spread over the run (0: none)
+
+    def __post_init__(self):
+        if not 0.0 <= self.keyframe_scale_memory <= 1.0:
+            raise ValueError(f"MonoConfig.keyframe_scale_memory must be in [0, 1], got {self.keyframe_scale_memory!r}")

@@ -59,3 +59,49 @@ def scale_from_depth(
     spread = float(np.median(np.abs(lr - med)))
     s = float(np.exp(med))
     return ScaleEstimate(s, spread, n, bool(np.isfinite(s) and spread <= cfg.max_log_spread))
+
+
+def keyframe_depth_correction(
+    pts_kf: np.ndarray,
+    pts_cur: np.ndarray,
+    depth_kf: np.ndarray,
+    T_cur_kf: np.ndarray,
+    depth_new: np.ndarray,
+    K: np.ndarray,
+    cfg: ScaleConfig,
+    triangulated: bool,
+) -> ScaleEstimate:
+    """The factor that brings a new keyframe's DepthNet depth into the current keyframe's units.
+
+    The tracked frame that becomes the next keyframe has inlier matches to the current keyframe and
+    a pose ``T_cur_kf`` in its (already corrected) depth units. Their depth in the new frame is
+    taken from the geometry (``triangulated``: the two views, as E's scale was; otherwise the
+    keyframe depth moved by the pose, for PnP poses) and compared with the new DepthNet depth at
+    the same pixels: c = median(z_geometry / d_new) (in log space). That is classical monocular
+    VO's scale propagation, measured on matched points (no occlusion bias, unlike a dense warp).
+    """
+    if triangulated:
+        z_kf, ang = triangulate(pts_kf, pts_cur, T_cur_kf, K)
+        X = np.stack([*(normalise(pts_kf, K) * z_kf[:, None]).T, z_kf], 1)
+        ok = np.isfinite(z_kf) & (ang >= cfg.min_triangulation_deg)
+    else:
+        d = np.asarray(depth_kf, np.float64)
+        X = np.stack([*(normalise(pts_kf, K) * d[:, None]).T, d], 1)
+        ok = np.isfinite(d) & (d > 0)
+    T = np.asarray(T_cur_kf, np.float64)
+    z_cur = X @ T[2, :3] + T[2, 3]
+    h, w = depth_new.shape
+    u = np.rint(pts_cur[:, 0]).astype(np.int64)
+    v = np.rint(pts_cur[:, 1]).astype(np.int64)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    d_new = np.zeros(len(u))
+    d_new[inside] = depth_new[v[inside], u[inside]]
+    ok &= inside & (d_new > 0) & np.isfinite(z_cur) & (z_cur > 0)
+    n = int(ok.sum())
+    if n < cfg.min_points:
+        return ScaleEstimate(float("nan"), float("nan"), n, False)
+    lr = np.log(z_cur[ok]) - np.log(d_new[ok])
+    med = float(np.median(lr))
+    spread = float(np.median(np.abs(lr - med)))
+    c = float(np.exp(med))
+    return ScaleEstimate(c, spread, n, bool(np.isfinite(c) and spread <= cfg.max_log_spread))

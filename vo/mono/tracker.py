@@ -39,7 +39,7 @@ from vo.mono.config import MonoConfig
 from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_matches
 from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, rotation_from_bearings, to_T, translation_given_rotation
 from vo.mono.movers import carry_mask, clean_mask, flow_disagreement
-from vo.mono.scale import scale_from_depth
+from vo.mono.scale import keyframe_depth_correction, scale_from_depth
 from vo.tracker import TrackOutcome, _maybe, orthonormalized
 
 MODELS = ("essential", "rotation_pnp", "pnp", "posenet", "constant_velocity", "refined")
@@ -54,6 +54,7 @@ class FlowTrackOutcome(TrackOutcome):
     inlier_ratio: float = float("nan")
     matches: int = 0
     refined: bool = False
+    keyframe_hint: str | None = None  # a reason for the loop to make this frame a keyframe ("inliers")
     mask_kf: np.ndarray | None = field(default=None, repr=False)  # flow movers in keyframe pixels
     flow: np.ndarray | None = field(default=None, repr=False)  # keyframe -> current frame
 
@@ -104,6 +105,12 @@ class FlowTracker:
         self.kf_votes: np.ndarray | None = None
         self.kf_checks = 0
         self.model_counts = {m: 0 for m in MODELS}
+        self._last_image = None  # the image of the last track() call and the model counted for it
+        self._last_model = ""
+        # (image, inlier matches, T_cur_kf, triangulated) of the last two geometrically tracked
+        # frames: one of them may become the next keyframe (a rescue makes the one before the last)
+        self._geometry: list[tuple] = []
+        self.keyframe_corrections: list[float] = []  # factor applied to each new keyframe's depth (1: none)
 
     # --- keyframes ------------------------------------------------------------------------------
 
@@ -125,7 +132,23 @@ class FlowTracker:
         self.kf_votes = None
         self.kf_checks = 0
         self.consecutive_lost = 0
+        self._geometry = []
         self.chain.reset(image)
+
+    def keyframe_depth_scale(self, image, depth) -> float:
+        """The factor for ``depth`` (DepthNet's, of ``image``, about to become the next keyframe):
+        ``MonoConfig.keyframe_scale_memory``'s blend of scale propagation through the matches that
+        tracked ``image`` and the network's own scale (1)."""
+        a = self.mono.keyframe_scale_memory
+        c = 1.0
+        entry = next((g for g in self._geometry if g[0] is image), None)
+        if a > 0 and entry is not None:
+            _, m, T_cur_kf, triangulated = entry
+            est = keyframe_depth_correction(m.pts_kf, m.pts_cur, m.depth_kf, T_cur_kf, np.asarray(depth), self.K, self.mono.scale, triangulated)
+            if est.valid:
+                c = float(est.scale**a)
+        self.keyframe_corrections.append(c)
+        return c
 
     def keyframe_mover_votes(self) -> np.ndarray | None:
         """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the frames."""
@@ -188,6 +211,9 @@ class FlowTracker:
                 inl = e.inliers
                 r = translation_given_rotation(m.pts_kf[inl], m.depth_kf[inl], m.pts_cur[inl], e.T_cur_kf[:3, :3], self.K, mc)
                 if r is not None and r.inlier_ratio >= mc.min_rotation_pnp_inlier_ratio and self._plausible(invert_se3(r.T_cur_kf)):
+                    full = np.zeros(len(m), bool)
+                    full[np.flatnonzero(inl)[r.inliers]] = True  # inliers over all matches, as for the other models
+                    r.inliers = full
                     return _Choice("rotation_pnp", r.T_cur_kf, r, float(np.linalg.norm(r.T_cur_kf[:3, 3])), parallax=e.parallax_px), "ok"
             p = self._pnp(m)
             if p is not None:
@@ -227,6 +253,9 @@ class FlowTracker:
         ``depth`` is unused (monocular frames have none between keyframes)."""
         if self.kf_depth is None:
             raise RuntimeError("FlowTracker.track before set_keyframe")
+        if image is self._last_image:  # tracked again (after a rescue keyframe): the first try does not count
+            self.model_counts[self._last_model] -= 1
+            self.posenet_fallbacks -= self._last_model == "posenet"
         with _maybe(timer, "flow"):
             flow, valid, gray = self.chain.peek(image)
         kf_ok = self.kf_depth > 0
@@ -253,12 +282,16 @@ class FlowTracker:
                 mask_cur = carry_mask(mask_kf, flow)
 
         if choice is not None:
+            inl = m.subset(choice.est.inliers)
+            self._geometry = [*self._geometry[-1:], (image, inl, choice.T_cur_kf, choice.model == "essential")]
             T_kf_cur = invert_se3(choice.T_cur_kf)
             out = FlowTrackOutcome(
                 T_kf_cur, "ok", choice.model, self._result(T_kf_cur, choice.est, valid_ratio, len(m)), 1,
                 mask_cur=mask_cur, model=choice.model, scale=choice.scale, scale_spread=choice.spread,
                 parallax_px=choice.parallax, inlier_ratio=choice.est.inlier_ratio, matches=len(m), mask_kf=mask_kf, flow=flow,
             )
+            if choice.model == "essential" and choice.est.inlier_ratio < self.mono.keyframe_min_inlier_ratio:
+                out.keyframe_hint = "inliers"
             if self.mono.refine:
                 self._refine(out, image, timer)
             self.consecutive_lost = 0
@@ -266,15 +299,18 @@ class FlowTracker:
             pn = T_prev_cur_posenet() if callable(T_prev_cur_posenet) else T_prev_cur_posenet
             if pn is not None:
                 T_kf_cur = self.T_kf_prev @ np.asarray(pn, np.float64)
-                out = FlowTrackOutcome(T_kf_cur, "posenet", "posenet", None, 0, model="posenet", matches=len(m), flow=flow)
+                out = FlowTrackOutcome(T_kf_cur, "posenet", "posenet", None, 0, model="posenet", matches=len(m), flow=flow,
+                                       degraded=self.mono.rescue_on_fallback)
                 self.posenet_fallbacks += 1
                 self.consecutive_lost = 0
             else:
                 T_kf_cur = self.T_kf_prev @ self.T_prev_cur_velocity
                 res = failed_result(T_kf_cur, why, "flow", valid_ratio=valid_ratio, num_points=len(m))
-                out = FlowTrackOutcome(T_kf_cur, "lost", "constant_velocity", res, 0, model="constant_velocity", matches=len(m), flow=flow)
+                out = FlowTrackOutcome(T_kf_cur, "lost", "constant_velocity", res, 0, model="constant_velocity", matches=len(m), flow=flow,
+                                       degraded=self.mono.rescue_on_fallback)
                 self.consecutive_lost += 1
         self.model_counts[out.model] += 1
+        self._last_image, self._last_model = image, out.model
         self.chain.commit(flow, valid, gray)
         self._advance(out)
         return out

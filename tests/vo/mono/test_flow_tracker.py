@@ -89,3 +89,66 @@ def test_fallbacks_posenet_then_constant_velocity(sc, scene):
     tr2 = _tracker(kf, sc)
     out = tr2.track(scene.render(sc.pose((0.2, 0.2, 0), (0.03, 0, 0.02))).image, None, lambda: calls.append(2) or T_pn)
     assert out.status == "ok" and calls == [1]
+
+
+def test_fallback_is_degraded_and_a_retrack_counts_once(sc, scene):
+    """A frame no geometric model holds for asks the loop for a rescue keyframe (``degraded``); when
+    the loop tracks the same image again, the first try is not counted."""
+    kf = scene.render(np.eye(4))
+    blank = np.full_like(kf.image, 128)
+    T_pn = sc.pose((0, 0.5, 0), (0.01, 0, 0))
+    tr = _tracker(kf, sc)
+    out = tr.track(blank, None, T_pn)
+    assert out.degraded and out.model == "posenet" and tr.posenet_fallbacks == 1
+    tr.set_keyframe(kf.image, kf.depth, sc.K, float(np.median(kf.depth[kf.depth > 0])))
+    out = tr.track(blank, None, T_pn)  # the same image again
+    assert tr.posenet_fallbacks == 1 and tr.model_counts["posenet"] == 1
+    assert not _tracker(kf, sc, rescue_on_fallback=False).track(blank, None, T_pn).degraded
+
+
+def test_keyframe_hint_when_essential_inliers_fall(sc, scene):
+    kf = scene.render(np.eye(4))
+    cur = scene.render(sc.pose((0.3, -0.4, 0.1), (0.03, -0.01, 0.02))).image
+    out = _tracker(kf, sc).track(cur)
+    assert out.model == "essential" and out.keyframe_hint is None
+    out = _tracker(kf, sc, keyframe_min_inlier_ratio=0.999).track(cur)
+    assert out.model == "essential" and out.keyframe_hint == "inliers"
+
+
+@pytest.mark.parametrize("memory", [1.0, 0.5, 0.0])
+def test_keyframe_depth_scale_propagates_the_keyframe_units(sc, scene, memory):
+    """The next keyframe's DepthNet depth in other units (x3 here): scale propagation through the
+    tracked matches brings it back into the keyframe's units (factor 1/3); ``keyframe_scale_memory``
+    blends that with the network's own scale (factor 1)."""
+    kf = scene.render(np.eye(4))
+    T = sc.pose((0.3, -0.4, 0.1), (0.04, -0.01, 0.02))
+    nxt = scene.render(T)
+    tr = _tracker(kf, sc, depth_units=2.0, keyframe_scale_memory=memory)
+    out = tr.track(nxt.image)
+    assert out.model == "essential"
+    c = tr.keyframe_depth_scale(nxt.image, nxt.depth * 3.0)  # the keyframe's units are 2x metres
+    assert c == pytest.approx((2.0 / 3.0) ** memory, rel=0.02)
+    assert tr.keyframe_depth_scale(kf.image, nxt.depth) == 1.0  # an image it did not track: no measurement
+
+
+@pytest.mark.parametrize("triangulated", [True, False])
+def test_keyframe_depth_correction_both_ways(sc, triangulated):
+    """Points seen from two poses, the new view's depth in units 3x the keyframe's: factor 1/3,
+    from the triangulation (E poses) or from the keyframe depth moved by the pose (PnP poses)."""
+    from vo.config import VOConfig
+    from vo.mono.motion import project
+    from vo.mono.scale import keyframe_depth_correction
+
+    rng = np.random.default_rng(0)
+    X = np.c_[rng.uniform(-1, 1, 400), rng.uniform(-0.8, 0.8, 400), rng.uniform(2, 5, 400)]
+    T = sc.pose((1.0, -2.0, 0.5), (0.2, -0.05, 0.1))  # T_cur_kf
+    Y = X @ T[:3, :3].T + T[:3, 3]
+    K = np.asarray(sc.K, np.float64)
+    a, b = project(X, K), project(Y, K)
+    w, h = int(2 * K[0, 2]) + 1, int(2 * K[1, 2]) + 1
+    depth_new = np.zeros((h, w))
+    u, v = np.rint(b[:, 0]).astype(int), np.rint(b[:, 1]).astype(int)
+    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    depth_new[v[ok], u[ok]] = 3.0 * Y[ok, 2]
+    est = keyframe_depth_correction(a, b, X[:, 2], T, depth_new, K, VOConfig().mono.scale, triangulated)
+    assert est.valid and est.scale == pytest.approx(1 / 3, rel=0.02)
