@@ -155,7 +155,9 @@ def main() -> int:
             if row == "flow+refine":
                 ov["mono.refine"] = True
             cfg = apply_overrides(VOConfig(depth="net", size=(w, h)), ov)
-            m = run_vo(seq, cfg, out / row.replace("+", "_"), predictor=predictor, progress=not args.quiet).metrics
+            # --set keys count as the user's even when equal to a default (mode defaults fill only the rest)
+            m = run_vo(seq, cfg, out / row.replace("+", "_"), predictor=predictor, progress=not args.quiet,
+                       user_set=[*sets, *ov]).metrics
             rows.append(_row(row, m, time.perf_counter() - t, time.process_time() - c))
         elif row == "posenet":
             traj = chained(seq, lambda a, b: predictor.predict_pose(b.image, a.image))

@@ -277,7 +277,11 @@ MONOCULAR_DEFAULTS: dict[str, Any] = {
 NETWORK_DEPTH_RANGE_KEYS = (("align.direct.min_depth", "mask.min_depth"), ("align.direct.max_depth", "mask.max_depth"))
 # Pose "flow" (vo.mono): keyframe-to-keyframe edges come from the tracker's geometry; covisibility
 # edges from photometric direct alignment on network depth pulled the graph (KITTI 07 0-59 smoke
-# run: Sim(3) ATE 1.52 m with them, 0.54 m without; benches/exp_mono.py).
+# run: Sim(3) ATE 1.52 m with them, 0.54 m without; benches/exp_mono.py). Measured with the flow
+# geometry instead (``MonoConfig.geometric_edges``, 2 earlier keyframes; KITTI 07 0-79 / 7-Scenes
+# 0-199, weak checkpoints): off 0.538 m / 6.8 cm; full weight 0.658 m / 5.7 cm; length sigma
+# 0.05 / 0.15 / 1.0 x median: 0.588 / 0.547 / 0.539 m and 6.6 / 6.6 / 7.4 cm. No setting is better
+# on both, so they stay off; ``--set edges.covisibility_keyframes=2`` turns them on.
 FLOW_DEFAULTS: dict[str, Any] = {
     "edges.covisibility_keyframes": 0,
 }

@@ -27,6 +27,23 @@ def sigma_information(trans_sigma: float, rot_sigma_rad: float) -> np.ndarray:
     return np.diag([1.0 / rot_sigma_rad**2] * 3 + [1.0 / trans_sigma**2] * 3)
 
 
+def direction_information(T_i_j: np.ndarray, perp_sigma: float, along_sigma: float, rot_sigma_rad: float) -> np.ndarray:
+    """6x6 information (GTSAM order, right perturbation: translation error in frame j) of an edge
+    whose translation is known in direction (``perp_sigma`` across it) better than in length
+    (``along_sigma`` along it): two-view geometry's direction with a length from network depth."""
+    if not (perp_sigma > 0 and along_sigma > 0 and rot_sigma_rad > 0):
+        raise ValueError(f"sigmas must be > 0, got {perp_sigma}, {along_sigma}, {rot_sigma_rad}")
+    T = np.asarray(T_i_j, np.float64)
+    d = T[:3, :3].T @ T[:3, 3]
+    n = np.linalg.norm(d)
+    info = sigma_information(perp_sigma, rot_sigma_rad)
+    if n > 1e-12:
+        d = d / n
+        P = np.outer(d, d)
+        info[3:, 3:] = (np.eye(3) - P) / perp_sigma**2 + P / along_sigma**2
+    return info
+
+
 def condition_information(
     information: np.ndarray, median_depth: float, cfg: EdgeConfig, sim3: bool = False
 ) -> np.ndarray:

@@ -30,6 +30,7 @@ from vo.dynamic_mask import dynamic_mask
 from vo.edges import condition_information, relative_depth_scale, sigma_information
 from vo.keyframes import Keyframe, KeyframeStore, median_valid_depth, pack_mask
 from vo.loop_closure import LoopClosureDetector, thumbnail_descriptor
+from vo.mono.two_view import FlowAligner
 from vo.pose_graph import PoseGraph
 from vo.poses import ChainedPoses, compose_world, relative_in_units
 from vo.state import CovisibilityStats, LoopStats
@@ -196,6 +197,11 @@ class KeyframeGraph:
         # network depth of two keyframes differs in units: photometric terms only
         return None if self.monocular else depth
 
+    @property
+    def _flow_edges(self) -> bool:
+        """Covisibility and loop edges from the flow tracker's geometry (``MonoConfig.geometric_edges``)."""
+        return self.cfg.pose == "flow" and self.cfg.mono.geometric_edges
+
     def _covisibility(self, kf_id, image, depth, T_world_new, include_prev: bool, prev_id: int) -> None:
         e = self.cfg.edges
         n = e.covisibility_keyframes + (1 if include_prev else 0)
@@ -203,7 +209,11 @@ class KeyframeGraph:
             oid = other.record.kf_id
             T_o_new = relative_in_units(self.graph.T_world(oid), self.graph.scale(oid), T_world_new)
             self.covis_stats.tried += 1
-            r = other.aligner.align(image, self._depth_for_alignment(depth), T_o_new)
+            aligner = other.aligner
+            if self._flow_edges:
+                aligner = FlowAligner(self.cfg)
+                aligner.set_keyframe(other.image, other.depth, self.K, other.record.mask())
+            r = aligner.align(image, self._depth_for_alignment(depth), T_o_new)
             if not (r.success and r.valid_ratio >= e.covisibility_min_valid_ratio):
                 continue
             s = self.scale_between(other.depth, depth, r.T_kf_cur)
@@ -218,7 +228,7 @@ class KeyframeGraph:
             self.loop_stats.candidates += 1
             rec = self.store.records[cand]
             img_c, depth_c = self.store.load(cand)
-            aligner = make_aligner(self.loop_align_config(rec.median_depth))
+            aligner = FlowAligner(self.cfg) if self._flow_edges else make_aligner(self.loop_align_config(rec.median_depth))
             aligner.set_keyframe(img_c, depth_c, self.K, rec.mask())
             T_est = relative_in_units(self.graph.T_world(cand), self.graph.scale(cand), T_world_new)
             accepted = None

@@ -143,6 +143,15 @@ class MonoConfig:
     # checkpoints, benches/exp_mono.py): ATE 0 / 0.6 / 0.7 / 0.8 -> 7.24 / 6.99 / 6.81 / 6.24 cm and
     # 0.538 / 0.538 / 0.538 / 0.573 m (KITTI's E inlier ratios are 0.78-0.93).
     keyframe_min_inlier_ratio: float = 0.7
+    # Covisibility edges (``EdgeConfig.covisibility_keyframes``) and loop-closure verification
+    # measured by this tracker's geometry between the two keyframes (``vo.mono.two_view``) rather
+    # than by photometric direct alignment on network depth.
+    geometric_edges: bool = True
+    # Such an edge constrains rotation and direction (sigmas as a flow edge's) but its length only
+    # loosely: this sigma (x the keyframe's median depth) along the translation. The step lengths
+    # come from the odometry chain; a second length from an older keyframe's network depth, seen
+    # from farther, disagreed with it (KITTI 07 0-79: 0.54 -> 0.66 m with full-weight edges).
+    geometric_edge_length_sigma_ratio: float = 1.0
     # Each new keyframe's DepthNet depth is multiplied by c = c_geo ** keyframe_scale_memory, where
     # c_geo brings it into the previous keyframe's units through the tracked matches
     # (``scale.keyframe_depth_correction``: classical scale propagation, precise from keyframe to

@@ -62,6 +62,12 @@ def forward_backward_valid(fwd: np.ndarray, bwd: np.ndarray, threshold_px: float
     return (err < threshold_px) & inside(fwd)
 
 
+def _inverse_approx(fwd: np.ndarray) -> np.ndarray:
+    """An approximation of the flow b -> a, negated: the forward flow sampled where b's pixels came
+    from (one fixed-point step y - F(y - F(y)))."""
+    return warp_by_flow(fwd, -warp_by_flow(fwd, -fwd))
+
+
 def compose_flow(f_ab: np.ndarray, f_bc: np.ndarray) -> np.ndarray:
     """F_ac(x) = F_ab(x) + F_bc(x + F_ab(x))."""
     return f_ab + warp_by_flow(f_bc, f_ab)
@@ -74,14 +80,17 @@ class DenseFlow:
         self.cfg = cfg
         self._dis = cv2.DISOpticalFlow_create(_PRESETS[cfg.preset])
 
-    def flow(self, gray_a: np.ndarray, gray_b: np.ndarray) -> np.ndarray:
-        """(H, W, 2) float32: pixel x of a is at x + flow(x) in b."""
-        return self._dis.calc(gray_a, gray_b, None)
+    def flow(self, gray_a: np.ndarray, gray_b: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
+        """(H, W, 2) float32: pixel x of a is at x + flow(x) in b. ``init``: an approximation DIS
+        starts from (OpenCV's DIS refines a flow passed to ``calc``), for motions too large for its
+        pyramid alone."""
+        return self._dis.calc(gray_a, gray_b, None if init is None else np.array(init, np.float32, copy=True))
 
-    def flow_checked(self, gray_a: np.ndarray, gray_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(forward flow a -> b, valid mask) with the forward-backward check."""
-        fwd = self.flow(gray_a, gray_b)
-        bwd = self.flow(gray_b, gray_a)
+    def flow_checked(self, gray_a: np.ndarray, gray_b: np.ndarray, init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(forward flow a -> b, valid mask) with the forward-backward check; ``init`` the forward
+        flow's approximation (the backward one starts from the forward flow at its landing point, negated)."""
+        fwd = self.flow(gray_a, gray_b, init)
+        bwd = self.flow(gray_b, gray_a, None if init is None else -_inverse_approx(fwd))
         return fwd, forward_backward_valid(fwd, bwd, self.cfg.fb_threshold_px)
 
 
@@ -103,14 +112,15 @@ class FlowChain:
         self.flow_kc = np.zeros(g.shape + (2,), np.float32)
         self.valid_kc = np.ones(g.shape, bool)
 
-    def peek(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(flow keyframe -> image, valid, gray image) without advancing the chain."""
+    def peek(self, image: np.ndarray, init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(flow keyframe -> image, valid, gray image) without advancing the chain. ``init``: an
+        approximation of the step's flow (previous frame -> image) for DIS to start from."""
         if self.kf_gray is None:
             raise RuntimeError("FlowChain.peek before reset (no keyframe)")
         g = to_gray(image)
         if g.shape != self.prev_gray.shape:
             raise ValueError(f"frame size {g.shape[::-1]} differs from the keyframe's {self.prev_gray.shape[::-1]}")
-        f_pc, ok_pc = self.dense.flow_checked(self.prev_gray, g)
+        f_pc, ok_pc = self.dense.flow_checked(self.prev_gray, g, init)
         flow = compose_flow(self.flow_kc, f_pc)
         # validity carried along the chain: valid at x in kf and valid at the point it reached in prev
         ok_at = warp_by_flow(ok_pc.astype(np.float32), self.flow_kc) > 0.999

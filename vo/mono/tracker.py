@@ -247,17 +247,18 @@ class FlowTracker:
 
     # --- per frame ------------------------------------------------------------------------------
 
-    def track(self, image, depth=None, T_prev_cur_posenet=None, timer=None) -> FlowTrackOutcome:
+    def track(self, image, depth=None, T_prev_cur_posenet=None, timer=None, init_flow=None) -> FlowTrackOutcome:
         """Pose of ``image`` relative to the keyframe. ``T_prev_cur_posenet``: PoseNet's
         ``T_prev_cur`` (4x4) or a callable giving it; called only when no geometric model holds.
-        ``depth`` is unused (monocular frames have none between keyframes)."""
+        ``depth`` is unused (monocular frames have none between keyframes). ``init_flow``: an
+        approximation of the flow from the previous frame (``vo.mono.two_view``)."""
         if self.kf_depth is None:
             raise RuntimeError("FlowTracker.track before set_keyframe")
         if image is self._last_image:  # tracked again (after a rescue keyframe): the first try does not count
             self.model_counts[self._last_model] -= 1
             self.posenet_fallbacks -= self._last_model == "posenet"
         with _maybe(timer, "flow"):
-            flow, valid, gray = self.chain.peek(image)
+            flow, valid, gray = self.chain.peek(image, init_flow)
         kf_ok = self.kf_depth > 0
         valid_ratio = float((valid & kf_ok).sum()) / max(int(kf_ok.sum()), 1)
         exclude = self._exclude()
