@@ -51,10 +51,16 @@ def scale_from_depth(
     """The step length that makes triangulated depth match the keyframe's DepthNet depth."""
     z, ang = triangulate(pts_kf, pts_cur, T_cur_kf_unit, K)
     ok = np.isfinite(z) & (z > 0) & (ang >= cfg.min_triangulation_deg) & np.isfinite(depth_kf) & (depth_kf > 0)
+    return robust_ratio(depth_kf, z, ok, cfg)
+
+
+def robust_ratio(num: np.ndarray, den: np.ndarray, ok: np.ndarray, cfg: ScaleConfig) -> ScaleEstimate:
+    """exp(median(log(num / den))) over ``ok``, its spread (MAD of the log ratios) and whether
+    enough points (``min_points``) agree well enough (``max_log_spread``)."""
     n = int(ok.sum())
     if n < cfg.min_points:
         return ScaleEstimate(float("nan"), float("nan"), n, False)
-    lr = np.log(depth_kf[ok]) - np.log(z[ok])
+    lr = np.log(num[ok]) - np.log(den[ok])
     med = float(np.median(lr))
     spread = float(np.median(np.abs(lr - med)))
     s = float(np.exp(med))
@@ -97,11 +103,4 @@ def keyframe_depth_correction(
     d_new = np.zeros(len(u))
     d_new[inside] = depth_new[v[inside], u[inside]]
     ok &= inside & (d_new > 0) & np.isfinite(z_cur) & (z_cur > 0)
-    n = int(ok.sum())
-    if n < cfg.min_points:
-        return ScaleEstimate(float("nan"), float("nan"), n, False)
-    lr = np.log(z_cur[ok]) - np.log(d_new[ok])
-    med = float(np.median(lr))
-    spread = float(np.median(np.abs(lr - med)))
-    c = float(np.exp(med))
-    return ScaleEstimate(c, spread, n, bool(np.isfinite(c) and spread <= cfg.max_log_spread))
+    return robust_ratio(z_cur, d_new, ok, cfg)

@@ -84,6 +84,16 @@ class _Choice:
     parallax: float = float("nan")
 
 
+@dataclass
+class _Tracked:
+    """A geometrically tracked frame (one of the last two may become the next keyframe)."""
+
+    image: np.ndarray
+    inliers: Matches
+    T_cur_kf: np.ndarray
+    triangulated: bool  # essential matrix (depth from the two views) vs PnP (depth from the keyframe)
+
+
 class FlowTracker:
     """Frame-to-keyframe tracking from flow (see the module docstring)."""
 
@@ -109,7 +119,7 @@ class FlowTracker:
         self._last_model = ""
         # (image, inlier matches, T_cur_kf, triangulated) of the last two geometrically tracked
         # frames: one of them may become the next keyframe (a rescue makes the one before the last)
-        self._geometry: list[tuple] = []
+        self._geometry: list[_Tracked] = []
         self.keyframe_corrections: list[float] = []  # factor applied to each new keyframe's depth (1: none)
 
     # --- keyframes ------------------------------------------------------------------------------
@@ -141,10 +151,11 @@ class FlowTracker:
         tracked ``image`` and the network's own scale (1)."""
         a = self.mono.keyframe_scale_memory
         c = 1.0
-        entry = next((g for g in self._geometry if g[0] is image), None)
-        if a > 0 and entry is not None:
-            _, m, T_cur_kf, triangulated = entry
-            est = keyframe_depth_correction(m.pts_kf, m.pts_cur, m.depth_kf, T_cur_kf, np.asarray(depth), self.K, self.mono.scale, triangulated)
+        g = next((g for g in self._geometry if g.image is image), None)
+        if a > 0 and g is not None:
+            m = g.inliers
+            est = keyframe_depth_correction(m.pts_kf, m.pts_cur, m.depth_kf, g.T_cur_kf, np.asarray(depth), self.K, self.mono.scale,
+                                            g.triangulated)
             if est.valid:
                 c = float(est.scale**a)
         self.keyframe_corrections.append(c)
@@ -284,7 +295,7 @@ class FlowTracker:
 
         if choice is not None:
             inl = m.subset(choice.est.inliers)
-            self._geometry = [*self._geometry[-1:], (image, inl, choice.T_cur_kf, choice.model == "essential")]
+            self._geometry = [*self._geometry[-1:], _Tracked(image, inl, choice.T_cur_kf, choice.model == "essential")]
             T_kf_cur = invert_se3(choice.T_cur_kf)
             out = FlowTrackOutcome(
                 T_kf_cur, "ok", choice.model, self._result(T_kf_cur, choice.est, valid_ratio, len(m)), 1,
