@@ -30,7 +30,7 @@ def adapt_for_run(sequence, out_dir, cfg, *, minutes: float | None = None, seque
                   size_given: bool = False, progress: bool = True, adapt_cfg=None, log=print):
     """Adapt a model to ``sequence`` in ``out_dir/adapt`` and return ``cfg`` (a ``vo.VOConfig``)
     with ``net.checkpoint`` set to it and, unless ``size_given``, ``size`` set to the model's
-    training size. ``minutes`` overrides ``adapt_cfg.minutes``; 0 uses the warm start (the shipped
+    training size (``size_given``: the adaptation trains at ``cfg.size``, multiples of 32). ``minutes`` overrides ``adapt_cfg.minutes``; 0 uses the warm start (the shipped
     model by default) without training. Returns (cfg, AdaptResult | None)."""
     import dataclasses
 
@@ -48,6 +48,8 @@ def adapt_for_run(sequence, out_dir, cfg, *, minutes: float | None = None, seque
         log(f"monocular: no --checkpoint; running the model {model} as is (no adaptation)")
     else:
         changes = {"sequence_options": {**acfg.sequence_options, **opts},
+                   # --size: the model is adapted at the size the VO will run at (else the warm start's)
+                   **({"size": tuple(cfg.size)} if size_given and acfg.size is None else {}),
                    # the run's rule (--guess-intrinsics) is the adaptation's
                    "accept_guessed_intrinsics": acfg.accept_guessed_intrinsics or bool(cfg.accept_guessed_intrinsics)}
         if minutes is not None:

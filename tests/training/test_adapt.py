@@ -107,3 +107,16 @@ def test_config_errors_and_no_empty_folder(synth_dir, tmp_path):
     with pytest.raises(ValueError):  # more snippets per batch than the sequence has
         adapt(synth_dir, out, tiny(batch_size=64), progress=False)
     assert not out.exists()
+
+
+def test_run_adaptation_trains_at_the_size_the_run_was_given(synth_dir, tmp_path):
+    """`scvo run --size WxH` without a checkpoint: the model is adapted at WxH (not the warm
+    start's size), and the VO runs there."""
+    from scvo.workflows import adapt_for_run
+    from vo import VOConfig
+
+    cfg = VOConfig(depth="net", size=(96, 64))
+    out_cfg, r = adapt_for_run(synth_dir, tmp_path / "run", cfg, size_given=True, progress=False,
+                               adapt_cfg=tiny(size=None), log=lambda *a: None)
+    assert load_checkpoint(r.model_path, build=False).model_config.width == 96
+    assert tuple(out_cfg.size) == (96, 64)
