@@ -20,6 +20,7 @@ Ground truth is never read: depth GT and mover masks are not even loaded.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,7 +38,10 @@ class AdaptConfig:
 
     minutes: float = DEFAULT_MINUTES  # training-time budget; resumed runs count the time already spent
     warm_start: str = "default"  # "default" = the shipped model, "none" = random init, or a checkpoint path
-    size: tuple[int, int] | None = None  # (W, H) training size; None = the warm start's (160x128 shipped)
+    # (W, H) training size; None: the warm start's pixel count (160x128 shipped) at the sequence's
+    # aspect ratio (``aspect_matched_size``: KITTI's 1241x376 -> 320x96, 854x480 -> 224x128,
+    # 640x480 -> 160x128)
+    size: tuple[int, int] | None = None
     mode: Literal["auto", "v1", "v3"] = "auto"  # auto: v3 when a teacher is given, else v1
     teacher: str = ""  # pseudo-depth spec for V3 (synthetic | folder:PATH | torchscript:FILE | onnx:FILE)
     batch_size: int = 4
@@ -94,6 +98,34 @@ def resolve_warm_start(spec: str) -> str:
     return spec
 
 
+def aspect_matched_size(native: tuple[int, int], pixels: int, multiple: int = 32) -> tuple[int, int]:
+    """The (W, H), multiples of ``multiple``, closest to ``pixels`` pixels at the aspect ratio of
+    ``native`` (closeness: |log pixel ratio| + 2 |log aspect ratio|: a distorted aspect costs the
+    geometry more than a few pixels more or less). A squashed video (KITTI's 3.3:1 at 160x128)
+    loses the horizontal parallax the essential matrix needs."""
+    w0, h0 = (float(v) for v in native)
+    if not (w0 > 0 and h0 > 0 and pixels > 0):
+        raise ValueError(f"aspect_matched_size: need a positive size and pixel count, got {native}, {pixels}")
+    aspect = w0 / h0
+    best = None
+    for h in range(multiple, 64 * multiple + 1, multiple):
+        w = max(multiple, int(round(h * aspect / multiple)) * multiple)
+        cost = abs(math.log(w * h / pixels)) + 2.0 * abs(math.log((w / h) / aspect))
+        if best is None or cost < best[0] - 1e-12:
+            best = (cost, (w, h))
+    return best[1]
+
+
+def _native_size(sequence, options: dict) -> tuple[int, int]:
+    import warnings
+
+    from sequences import open_sequence
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # guesses are announced when training opens it
+        return tuple(open_sequence(sequence, **{**options, "load_depth": False}).size)
+
+
 def train_config(sequence: str, out_dir: str | Path, cfg: AdaptConfig):
     """The ``TrainConfig`` an adaptation runs (the trainer's defaults where adaptation has no say)."""
     from depth.checkpoint import load_checkpoint
@@ -106,7 +138,7 @@ def train_config(sequence: str, out_dir: str | Path, cfg: AdaptConfig):
     if warm:
         model = config_to_dict(load_checkpoint(warm, build=False).model_config)
         overrides.update({f"model.{k}": v for k, v in model.items() if k not in ("width", "height")})
-        size = size or (model["width"], model["height"])
+        size = size or aspect_matched_size(_native_size(sequence, cfg.sequence_options), model["width"] * model["height"])
         overrides["init.checkpoint"] = warm
     if size is not None:
         overrides["size"] = tuple(size)

@@ -120,3 +120,22 @@ def test_run_adaptation_trains_at_the_size_the_run_was_given(synth_dir, tmp_path
                                adapt_cfg=tiny(size=None), log=lambda *a: None)
     assert load_checkpoint(r.model_path, build=False).model_config.width == 96
     assert tuple(out_cfg.size) == (96, 64)
+
+
+@pytest.mark.parametrize("native, size", [((1241, 376), (320, 96)), ((854, 480), (224, 128)), ((640, 480), (160, 128)),
+                                          ((480, 640), (128, 160))])
+def test_default_size_keeps_the_sequence_aspect(native, size):
+    from training.adapt import aspect_matched_size
+
+    assert aspect_matched_size(native, 160 * 128) == size
+    with pytest.raises(ValueError):
+        aspect_matched_size((0, 10), 100)
+
+
+def test_warm_started_adaptation_trains_at_the_sequence_aspect(synth_dir, tmp_path):
+    """No size given: the warm start's pixel count (a 2:1 warm start, 128x64) at the sequence's 6:5
+    aspect (the synthetic frames are 96x80), not the warm start's own size."""
+    cfg = ModelConfig(width=128, height=64)
+    warm = save_checkpoint(tmp_path / "warm.ckpt", DepthNet(cfg), PoseNet(cfg))
+    tcfg = train_config(str(synth_dir), tmp_path / "run", tiny(warm_start=str(warm), size=None))
+    assert (tcfg.data.width, tcfg.data.height) == (128, 96)  # 12288 px at 4:3, nearest to 8192 px at 6:5
