@@ -24,7 +24,7 @@ The tracker (``make_tracker``) is the one stage a different method can replace (
 monocular flow tracker); the loop uses only this interface of it:
 ``track(image, depth | None, T_prev_cur_posenet | None, timer) -> vo.tracker.TrackOutcome``,
 ``set_keyframe(image, depth, K, median_depth, exclude_mask, aligner=, prev_mask=)``,
-``keyframe_mover_votes() -> mask | None``, ``keyframe_depth_scale(image, depth) -> float``, and the read-only ``consecutive_lost``,
+``keyframe_mover_votes() -> mask | None``, ``keyframe_scales(image, depth) -> (depth factor, edge length factor)``, and the read-only ``consecutive_lost``,
 ``median_depth``, ``posenet_fallbacks``.
 """
 
@@ -161,10 +161,13 @@ class VisualOdometry:
         if got is None:
             return False
         depth, net_desc = got
-        if self.monocular:  # into the current keyframe's units as far as the tracker trusts geometry
-            c = self.tracker.keyframe_depth_scale(frame.image, depth)
-            if c != 1.0:
-                depth = depth * np.float32(c)
+        if self.monocular:  # scale consistency between the keyframes, as far as the tracker trusts geometry
+            c_depth, c_edge = self.tracker.keyframe_scales(frame.image, depth)
+            if c_depth != 1.0:
+                depth = depth * np.float32(c_depth)
+            if c_edge != 1.0:
+                T_prev_new = T_prev_new.copy()
+                T_prev_new[:3, 3] *= c_edge
         kf: NewKeyframe = self.keyframes.add(
             frame, depth, T_prev_new, reason, result, mask_cur, self.tracker.keyframe_mover_votes(), net_desc, self.n
         )

@@ -124,9 +124,9 @@ class Tracker:
             self.kf_exclude = used | votes
             self.aligner.set_keyframe(self.kf_image, self.kf_depth, self.K, self.kf_exclude)
 
-    def keyframe_depth_scale(self, image, depth) -> float:
-        """Factor for a new keyframe's depth (the direct tracker takes depth as it comes: 1)."""
-        return 1.0
+    def keyframe_scales(self, image, depth) -> tuple[float, float]:
+        """Factors for a new keyframe's depth and its edge's length (the direct tracker takes both as they come)."""
+        return 1.0, 1.0
 
     def keyframe_mover_votes(self) -> np.ndarray | None:
         """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the

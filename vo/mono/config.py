@@ -163,6 +163,12 @@ class MonoConfig:
     # 0.538 / 0.544 / 0.859 / 3.55 m (propagation through a weak DepthNet's compressed depth shrinks
     # the scale at every forward step), 7-Scenes 7.2 / 7.2 / 6.6 / 5.6 cm: off by default.
     keyframe_scale_memory: float = 0.0
+    # The edge to a new keyframe gets its length times c_geo ** -edge_length_blend: 0.5 takes the
+    # length half from the old keyframe's depth (as tracked) and half from the new one's, in log
+    # space; nothing propagates (0: the old keyframe's alone). Measured at 0.5 (KITTI 07 0-79 with
+    # the 80-iteration / 28-minute checkpoints, 7-Scenes 0-199): 0.538 -> 0.550 m, 0.528 -> 0.539 m,
+    # 6.81 -> 6.59 cm; the two keyframes' scale errors are alike, so averaging them does not help.
+    edge_length_blend: float = 0.0
     overlay_frames: int = 6  # masks_overlay/*.png written for this many frames spread over the run (0: none)
 
     def __post_init__(self):

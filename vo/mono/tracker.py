@@ -145,21 +145,24 @@ class FlowTracker:
         self._geometry = []
         self.chain.reset(image)
 
-    def keyframe_depth_scale(self, image, depth) -> float:
-        """The factor for ``depth`` (DepthNet's, of ``image``, about to become the next keyframe):
-        ``MonoConfig.keyframe_scale_memory``'s blend of scale propagation through the matches that
-        tracked ``image`` and the network's own scale (1)."""
-        a = self.mono.keyframe_scale_memory
-        c = 1.0
+    def keyframe_scales(self, image, depth) -> tuple[float, float]:
+        """(factor for ``depth``, factor for the length of the edge to it) when ``image`` with its
+        DepthNet ``depth`` becomes the next keyframe. With c = the factor that brings ``depth`` into
+        the current keyframe's units through the matches that tracked ``image``
+        (``scale.keyframe_depth_correction``): the depth gets c ** ``keyframe_scale_memory``
+        (scale propagation), the edge c ** -``edge_length_blend`` (the edge's length taken
+        between the two keyframes' depths, in log space, without propagating)."""
+        a, b = self.mono.keyframe_scale_memory, self.mono.edge_length_blend
+        c_depth = c_edge = 1.0
         g = next((g for g in self._geometry if g.image is image), None)
-        if a > 0 and g is not None:
+        if (a > 0 or b > 0) and g is not None:
             m = g.inliers
             est = keyframe_depth_correction(m.pts_kf, m.pts_cur, m.depth_kf, g.T_cur_kf, np.asarray(depth), self.K, self.mono.scale,
                                             g.triangulated)
             if est.valid:
-                c = float(est.scale**a)
-        self.keyframe_corrections.append(c)
-        return c
+                c_depth, c_edge = float(est.scale**a), float(est.scale ** (-b))
+        self.keyframe_corrections.append(c_depth)
+        return c_depth, c_edge
 
     def keyframe_mover_votes(self) -> np.ndarray | None:
         """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the frames."""

@@ -116,7 +116,7 @@ def test_keyframe_hint_when_essential_inliers_fall(sc, scene):
 
 
 @pytest.mark.parametrize("memory", [1.0, 0.5, 0.0])
-def test_keyframe_depth_scale_propagates_the_keyframe_units(sc, scene, memory):
+def test_keyframe_scales_propagate_the_keyframe_units(sc, scene, memory):
     """The next keyframe's DepthNet depth in other units (x3 here): scale propagation through the
     tracked matches brings it back into the keyframe's units (factor 1/3); ``keyframe_scale_memory``
     blends that with the network's own scale (factor 1)."""
@@ -126,9 +126,9 @@ def test_keyframe_depth_scale_propagates_the_keyframe_units(sc, scene, memory):
     tr = _tracker(kf, sc, depth_units=2.0, keyframe_scale_memory=memory)
     out = tr.track(nxt.image)
     assert out.model == "essential"
-    c = tr.keyframe_depth_scale(nxt.image, nxt.depth * 3.0)  # the keyframe's units are 2x metres
+    c = tr.keyframe_scales(nxt.image, nxt.depth * 3.0)[0]  # the keyframe's units are 2x metres
     assert c == pytest.approx((2.0 / 3.0) ** memory, rel=0.02)
-    assert tr.keyframe_depth_scale(kf.image, nxt.depth) == 1.0  # an image it did not track: no measurement
+    assert tr.keyframe_scales(kf.image, nxt.depth) == (1.0, 1.0)  # an image it did not track: no measurement
 
 
 @pytest.mark.parametrize("triangulated", [True, False])
@@ -152,3 +152,14 @@ def test_keyframe_depth_correction_both_ways(sc, triangulated):
     depth_new[v[ok], u[ok]] = 3.0 * Y[ok, 2]
     est = keyframe_depth_correction(a, b, X[:, 2], T, depth_new, K, VOConfig().mono.scale, triangulated)
     assert est.valid and est.scale == pytest.approx(1 / 3, rel=0.02)
+
+
+def test_edge_length_blend_meets_between_the_two_depths(sc, scene):
+    """The new keyframe's depth in units 3x the keyframe's: with edge_length_blend 0.5 the edge's
+    length is multiplied by sqrt(3) (halfway, in log space), the depth left as it is."""
+    kf = scene.render(np.eye(4))
+    nxt = scene.render(sc.pose((0.3, -0.4, 0.1), (0.04, -0.01, 0.02)))
+    tr = _tracker(kf, sc, edge_length_blend=0.5)
+    assert tr.track(nxt.image).model == "essential"
+    c_depth, c_edge = tr.keyframe_scales(nxt.image, nxt.depth * 3.0)
+    assert c_depth == 1.0 and c_edge == pytest.approx(np.sqrt(3.0), rel=0.02)
