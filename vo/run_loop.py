@@ -25,7 +25,7 @@ monocular flow tracker); the loop uses only this interface of it:
 ``track(image, depth | None, T_prev_cur_posenet | None, timer) -> vo.tracker.TrackOutcome``,
 ``set_keyframe(image, depth, K, median_depth, exclude_mask, aligner=, prev_mask=)``,
 ``keyframe_mover_votes() -> mask | None``, ``keyframe_scales(image, depth) -> (depth factor, edge length factor)``, and the read-only ``consecutive_lost``,
-``median_depth``, ``posenet_fallbacks``.
+``median_depth`` (``vo.tracker.TrackerBase`` holds what both trackers share).
 """
 
 from __future__ import annotations
@@ -236,6 +236,8 @@ class VisualOdometry:
                 status = "lost"
             elif outcome.status == "posenet":
                 status = "posenet"
+                if self.cfg.pose != "posenet":
+                    self.stats.posenet_fallbacks += 1
             if reason is not None and self._make_keyframe(frame, depth_sensor, T_kf_cur, reason, result, mask_cur):
                 if reason == "lost":
                     self.logger.log_event(f"new keyframe {self.kf_id} after tracking loss (frame {n})", level="WARN")
@@ -271,9 +273,8 @@ class VisualOdometry:
         r = outcome.result
         inl = r.inlier_ratio if r.method == "direct" else None
         reason = keyframe_reason(outcome.T_kf_cur, r.valid_ratio, inl, self.frames_since_kf, median, kc)
-        hint = getattr(outcome, "keyframe_hint", None)  # the tracker's own criterion (flow: E's inliers)
-        if reason is None and hint is not None and self.frames_since_kf >= kc.min_frames:
-            reason = hint
+        if reason is None and outcome.keyframe_hint is not None and self.frames_since_kf >= kc.min_frames:
+            reason = outcome.keyframe_hint  # the tracker's own criterion (flow: E's inliers)
         return reason
 
     def _record(self, frame, T_kf_cur: np.ndarray, status: str, mask_cur) -> None:
@@ -378,7 +379,6 @@ class VisualOdometry:
             stats=dataclasses.replace(self.stats, loops=self.keyframes.loop_stats, covisibility=self.keyframes.covis_stats),
             keyframes=records,
             edges=self.graph.edges,
-            posenet_fallbacks=self.tracker.posenet_fallbacks,
             fused_keyframes=self.fused_keyframes,
             timer=self.timer,
             loop_s=self.t_loop_end - self.t_start,

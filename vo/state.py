@@ -55,6 +55,9 @@ class CovisibilityStats:
 @dataclass
 class RunStats:
     frames_lost: int = 0
+    # frames whose final pose is PoseNet's in a mode that tracks geometrically (flow / both); a
+    # frame tracked again after a rescue keyframe counts once
+    posenet_fallbacks: int = 0
     lost_events: list[dict] = field(default_factory=list)  # {"frame": n, "reason": ...}
     mask_fractions: list[float] = field(default_factory=list)  # share of each masked frame covered
     loops: LoopStats = field(default_factory=LoopStats)

@@ -45,6 +45,7 @@ class TrackOutcome:
     # The pose came from a fallback while the previous frame tracked well (the flow tracker: no
     # geometric model held): the loop makes the previous frame a keyframe and tracks again.
     degraded: bool = False
+    keyframe_hint: str | None = None  # the tracker's own reason to make this frame a keyframe (flow: "inliers")
 
     @property
     def lost(self) -> bool:
@@ -54,12 +55,12 @@ class TrackOutcome:
 _KEEP = object()  # set_keyframe: keep the previous frame's mask
 
 
-class Tracker:
-    """Holds the current keyframe's aligner and the motion state (previous frame relative to it)."""
+class TrackerBase:
+    """What every tracker the VO loop can use shares: the keyframe, the motion state (previous
+    frame relative to the keyframe, last frame-to-frame motion), the keyframe's mover votes."""
 
-    def __init__(self, cfg: VOConfig, mask_cfg: DynamicMaskConfig | None = None):
+    def __init__(self, cfg: VOConfig):
         self.cfg = cfg
-        self.mask_cfg = mask_cfg or cfg.mask
         self.aligner = make_aligner(cfg.align)
         self.kf_image: np.ndarray | None = None
         self.kf_depth: np.ndarray | None = None
@@ -70,11 +71,40 @@ class Tracker:
         self.T_prev_cur_velocity = np.eye(4)  # last frame-to-frame motion
         self.prev_mask: np.ndarray | None = None
         self.consecutive_lost = 0
-        self.posenet_fallbacks = 0  # pose mode "both": alignments rejected for straying from PoseNet
-        # Movers in the keyframe, voted by the frames tracked against it (``masks.kf``): a pixel
-        # that later frames see *through* was a mover when the keyframe was taken.
+        # Movers in the keyframe, voted by the frames tracked against it: a pixel that later
+        # frames see *through* (or whose flow is not rigid) was a mover when the keyframe was taken.
         self.kf_votes: np.ndarray | None = None
         self.kf_checks = 0
+
+    def keyframe_scales(self, image, depth) -> tuple[float, float]:
+        """Factors for a new keyframe's depth and its edge's length (1, 1: both taken as they come)."""
+        return 1.0, 1.0
+
+    def keyframe_mover_votes(self) -> np.ndarray | None:
+        """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the
+        frames whose mask was computed against it (None when none was)."""
+        if self.kf_votes is None or self.kf_checks == 0:
+            return None
+        need = max(1.0, self.cfg.tracker.keyframe_mask_vote_fraction * self.kf_checks)
+        return self.kf_votes >= need
+
+    def _advance(self, outcome: TrackOutcome) -> None:
+        # Re-project onto SE(3): constant-velocity guesses multiply poses frame after frame, and
+        # float rounding in R would otherwise roughly double each frame (1e-5 after ~40 frames).
+        outcome.T_kf_cur = orthonormalized(outcome.T_kf_cur)
+        T_prev_cur = invert_se3(self.T_kf_prev) @ outcome.T_kf_cur
+        if outcome.status != "lost":
+            self.T_prev_cur_velocity = T_prev_cur
+        self.T_kf_prev = outcome.T_kf_cur
+        self.prev_mask = outcome.mask_cur
+
+
+class Tracker(TrackerBase):
+    """Dense direct alignment against the keyframe (RGB-D, or network depth with ``pose`` both/align)."""
+
+    def __init__(self, cfg: VOConfig, mask_cfg: DynamicMaskConfig | None = None):
+        super().__init__(cfg)
+        self.mask_cfg = mask_cfg or cfg.mask
 
     # --- keyframes ------------------------------------------------------------------------------
 
@@ -123,18 +153,6 @@ class Tracker:
         with _maybe(timer, "keyframe"):
             self.kf_exclude = used | votes
             self.aligner.set_keyframe(self.kf_image, self.kf_depth, self.K, self.kf_exclude)
-
-    def keyframe_scales(self, image, depth) -> tuple[float, float]:
-        """Factors for a new keyframe's depth and its edge's length (the direct tracker takes both as they come)."""
-        return 1.0, 1.0
-
-    def keyframe_mover_votes(self) -> np.ndarray | None:
-        """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the
-        frames whose mask was computed against it (None when none was)."""
-        if self.kf_votes is None or self.kf_checks == 0:
-            return None
-        need = max(1.0, self.cfg.tracker.keyframe_mask_vote_fraction * self.kf_checks)
-        return self.kf_votes >= need
 
     # --- per frame ------------------------------------------------------------------------------
 
@@ -249,7 +267,6 @@ class Tracker:
                         accepted = TrackOutcome(r2.T_kf_cur, "ok", name, r2, attempts)
             break
         if accepted is not None and self._strays_from_posenet(accepted.T_kf_cur, guesses):
-            self.posenet_fallbacks += 1
             outcome = TrackOutcome(guesses[0][1].copy(), "posenet", "posenet", None, attempts)
             self.consecutive_lost = 0
             self._advance(outcome)
@@ -285,17 +302,6 @@ class Tracker:
                     accepted.T_kf_cur, accepted.result, accepted.realigned = r2.T_kf_cur, r2, True
         self._advance(accepted)
         return accepted
-
-    def _advance(self, outcome: TrackOutcome) -> None:
-        # Re-project onto SE(3): constant-velocity guesses multiply poses frame after frame, and
-        # float rounding in R would otherwise roughly double each frame (1e-5 after ~40 frames).
-        outcome.T_kf_cur = orthonormalized(outcome.T_kf_cur)
-        T_prev_cur = invert_se3(self.T_kf_prev) @ outcome.T_kf_cur
-        if outcome.status != "lost":
-            self.T_prev_cur_velocity = T_prev_cur
-        self.T_kf_prev = outcome.T_kf_cur
-        self.prev_mask = outcome.mask_cur
-
 
 def orthonormalized(T: np.ndarray) -> np.ndarray:
     """T with its rotation block replaced by the nearest rotation (SVD)."""

@@ -114,10 +114,10 @@ def test_alignment_straying_from_posenet_keeps_posenet(world, bound_deg, expect)
     out = t.track(cur.rgb, cur.depth, pn)
     assert out.status == expect
     if expect == "posenet":
-        assert np.allclose(out.T_kf_cur, pn) and t.posenet_fallbacks == 1 and not out.lost
+        assert np.allclose(out.T_kf_cur, pn) and out.status == "posenet" and not out.lost  # counted by the loop
     else:
         dt, dr = pose_error(out.T_kf_cur, T_kf_cur)
-        assert dt < 3e-3 and dr < 0.2 and t.posenet_fallbacks == 0
+        assert dt < 3e-3 and dr < 0.2 and out.status != "posenet"
 
 
 def test_implausible_motion_is_rejected(world):

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from vo.mono.config import ScaleConfig
-from vo.mono.motion import normalise
+from vo.mono.motion import backproject, normalise
 
 
 @dataclass
@@ -88,12 +88,11 @@ def keyframe_depth_correction(
     """
     if triangulated:
         z_kf, ang = triangulate(pts_kf, pts_cur, T_cur_kf, K)
-        X = np.stack([*(normalise(pts_kf, K) * z_kf[:, None]).T, z_kf], 1)
         ok = np.isfinite(z_kf) & (ang >= cfg.min_triangulation_deg)
     else:
-        d = np.asarray(depth_kf, np.float64)
-        X = np.stack([*(normalise(pts_kf, K) * d[:, None]).T, d], 1)
-        ok = np.isfinite(d) & (d > 0)
+        z_kf = np.asarray(depth_kf, np.float64)
+        ok = np.isfinite(z_kf) & (z_kf > 0)
+    X = backproject(pts_kf, z_kf, K)
     T = np.asarray(T_cur_kf, np.float64)
     z_cur = X @ T[2, :3] + T[2, 3]
     h, w = depth_new.shape

@@ -40,7 +40,7 @@ from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_match
 from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, rotation_from_bearings, to_T, translation_given_rotation
 from vo.mono.movers import carry_mask, clean_mask, flow_disagreement
 from vo.mono.scale import keyframe_depth_correction, scale_from_depth
-from vo.tracker import TrackOutcome, _maybe, orthonormalized
+from vo.tracker import TrackerBase, TrackOutcome, _maybe
 
 MODELS = ("essential", "rotation_pnp", "pnp", "posenet", "constant_velocity", "refined")
 
@@ -54,7 +54,6 @@ class FlowTrackOutcome(TrackOutcome):
     inlier_ratio: float = float("nan")
     matches: int = 0
     refined: bool = False
-    keyframe_hint: str | None = None  # a reason for the loop to make this frame a keyframe ("inliers")
     mask_kf: np.ndarray | None = field(default=None, repr=False)  # flow movers in keyframe pixels
     flow: np.ndarray | None = field(default=None, repr=False)  # keyframe -> current frame
 
@@ -94,33 +93,16 @@ class _Tracked:
     triangulated: bool  # essential matrix (depth from the two views) vs PnP (depth from the keyframe)
 
 
-class FlowTracker:
+class FlowTracker(TrackerBase):
     """Frame-to-keyframe tracking from flow (see the module docstring)."""
 
     def __init__(self, cfg: VOConfig, mono: MonoConfig | None = None):
-        self.cfg = cfg
+        super().__init__(cfg)
         self.mono = mono or cfg.mono
         self.chain = FlowChain(self.mono.flow)
-        self.aligner = make_aligner(cfg.align)
-        self.kf_image: np.ndarray | None = None
-        self.kf_depth: np.ndarray | None = None
-        self.kf_exclude: np.ndarray | None = None
-        self.K: np.ndarray | None = None
-        self.median_depth = 1.0
-        self.T_kf_prev = np.eye(4)
-        self.T_prev_cur_velocity = np.eye(4)
-        self.prev_mask: np.ndarray | None = None
-        self.consecutive_lost = 0
-        self.posenet_fallbacks = 0  # frames whose pose came from PoseNet (no geometric model held)
-        self.kf_votes: np.ndarray | None = None
-        self.kf_checks = 0
-        self.model_counts = {m: 0 for m in MODELS}
-        self._last_image = None  # the image of the last track() call and the model counted for it
-        self._last_model = ""
-        # (image, inlier matches, T_cur_kf, triangulated) of the last two geometrically tracked
-        # frames: one of them may become the next keyframe (a rescue makes the one before the last)
+        # the last two geometrically tracked frames: one of them may become the next keyframe
+        # (a rescue makes the one before the last)
         self._geometry: list[_Tracked] = []
-        self.keyframe_corrections: list[float] = []  # factor applied to each new keyframe's depth (1: none)
 
     # --- keyframes ------------------------------------------------------------------------------
 
@@ -161,15 +143,7 @@ class FlowTracker:
                                             g.triangulated)
             if est.valid:
                 c_depth, c_edge = float(est.scale**a), float(est.scale ** (-b))
-        self.keyframe_corrections.append(c_depth)
         return c_depth, c_edge
-
-    def keyframe_mover_votes(self) -> np.ndarray | None:
-        """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the frames."""
-        if self.kf_votes is None or self.kf_checks == 0:
-            return None
-        need = max(1.0, self.cfg.tracker.keyframe_mask_vote_fraction * self.kf_checks)
-        return self.kf_votes >= need
 
     def _exclude(self) -> np.ndarray | None:
         votes = self.keyframe_mover_votes()
@@ -268,9 +242,6 @@ class FlowTracker:
         approximation of the flow from the previous frame (``vo.mono.two_view``)."""
         if self.kf_depth is None:
             raise RuntimeError("FlowTracker.track before set_keyframe")
-        if image is self._last_image:  # tracked again (after a rescue keyframe): the first try does not count
-            self.model_counts[self._last_model] -= 1
-            self.posenet_fallbacks -= self._last_model == "posenet"
         with _maybe(timer, "flow"):
             flow, valid, gray = self.chain.peek(image, init_flow)
         kf_ok = self.kf_depth > 0
@@ -316,16 +287,12 @@ class FlowTracker:
                 T_kf_cur = self.T_kf_prev @ np.asarray(pn, np.float64)
                 out = FlowTrackOutcome(T_kf_cur, "posenet", "posenet", None, 0, model="posenet", matches=len(m), flow=flow,
                                        degraded=self.mono.rescue_on_fallback)
-                self.posenet_fallbacks += 1
                 self.consecutive_lost = 0
             else:
                 T_kf_cur = self.T_kf_prev @ self.T_prev_cur_velocity
                 res = failed_result(T_kf_cur, why, "flow", valid_ratio=valid_ratio, num_points=len(m))
-                out = FlowTrackOutcome(T_kf_cur, "lost", "constant_velocity", res, 0, model="constant_velocity", matches=len(m), flow=flow,
-                                       degraded=self.mono.rescue_on_fallback)
+                out = FlowTrackOutcome(T_kf_cur, "lost", "constant_velocity", res, 0, model="constant_velocity", matches=len(m), flow=flow)
                 self.consecutive_lost += 1
-        self.model_counts[out.model] += 1
-        self._last_image, self._last_model = image, out.model
         self.chain.commit(flow, valid, gray)
         self._advance(out)
         return out
@@ -339,12 +306,3 @@ class FlowTracker:
         dt, dr = pose_error(r.T_kf_cur, out.T_kf_cur)
         if dt <= self.mono.refine_max_change_ratio * self.median_depth and dr <= self.mono.refine_max_change_deg:
             out.T_kf_cur, out.result, out.refined = r.T_kf_cur, r, True
-            self.model_counts["refined"] += 1
-
-    def _advance(self, out: FlowTrackOutcome) -> None:
-        out.T_kf_cur = orthonormalized(out.T_kf_cur)
-        T_prev_cur = invert_se3(self.T_kf_prev) @ out.T_kf_cur
-        if out.status != "lost":
-            self.T_prev_cur_velocity = T_prev_cur
-        self.T_kf_prev = out.T_kf_cur
-        self.prev_mask = out.mask_cur

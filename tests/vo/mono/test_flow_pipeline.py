@@ -58,3 +58,26 @@ def test_flow_mode_writes_mask_overlays(run):
     for p in paths:
         img = cv2.imread(str(out / p))
         assert img is not None and img.shape[0] == SIZE[1] and img.shape[1] in (SIZE[0], 2 * SIZE[0])
+
+
+def test_a_frame_without_geometry_makes_a_rescue_keyframe_and_counts_once(run, tmp_path):
+    """One frame blanked (no texture, no flow): the previous frame becomes a keyframe ("rescue"),
+    the blank frame is tracked again against it (still PoseNet), and it is counted once."""
+    import shutil
+
+    import cv2
+
+    _, out = run
+    src = out.parent / "seq"
+    seq = tmp_path / "seq"
+    shutil.copytree(src, seq)
+    rgb = sorted((seq / "rgb").glob("*.png"))
+    img = cv2.imread(str(rgb[8]))
+    cv2.imwrite(str(rgb[8]), np.full_like(img, 128))
+    cfg = load_config(VOConfig, out / "config.yaml")
+    m = run_vo(open_sequence(seq, load_depth=False), cfg, tmp_path / "out", progress=False).metrics
+    assert m["keyframe_reasons"].get("rescue", 0) >= 1
+    per = m["mono"]["per_frame"]
+    assert [r["frame"] for r in per] == list(range(1, 16))  # the re-tracked frame recorded once
+    assert per[7]["model"] == "posenet"
+    assert m["posenet_fallbacks"] == m["mono"]["models"]["posenet"] >= 1

@@ -91,18 +91,18 @@ def test_fallbacks_posenet_then_constant_velocity(sc, scene):
     assert out.status == "ok" and calls == [1]
 
 
-def test_fallback_is_degraded_and_a_retrack_counts_once(sc, scene):
-    """A frame no geometric model holds for asks the loop for a rescue keyframe (``degraded``); when
-    the loop tracks the same image again, the first try is not counted."""
+def test_fallback_is_degraded(sc, scene):
+    """A frame no geometric model holds for asks the loop for a rescue keyframe (``degraded``), and
+    is tracked again from the new keyframe (the loop counts it once: test_flow_pipeline)."""
     kf = scene.render(np.eye(4))
     blank = np.full_like(kf.image, 128)
     T_pn = sc.pose((0, 0.5, 0), (0.01, 0, 0))
     tr = _tracker(kf, sc)
     out = tr.track(blank, None, T_pn)
-    assert out.degraded and out.model == "posenet" and tr.posenet_fallbacks == 1
+    assert out.degraded and out.model == "posenet" and out.status == "posenet"
     tr.set_keyframe(kf.image, kf.depth, sc.K, float(np.median(kf.depth[kf.depth > 0])))
     out = tr.track(blank, None, T_pn)  # the same image again
-    assert tr.posenet_fallbacks == 1 and tr.model_counts["posenet"] == 1
+    assert out.model == "posenet" and np.allclose(out.T_kf_cur, T_pn, atol=1e-9)
     assert not _tracker(kf, sc, rescue_on_fallback=False).track(blank, None, T_pn).degraded
 
 
