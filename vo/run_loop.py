@@ -24,7 +24,7 @@ The tracker (``make_tracker``) is the one stage a different method can replace (
 monocular flow tracker); the loop uses only this interface of it:
 ``track(image, depth | None, T_prev_cur_posenet | None, timer) -> vo.tracker.TrackOutcome``,
 ``set_keyframe(image, depth, K, median_depth, exclude_mask, aligner=, prev_mask=)``,
-``keyframe_mover_votes() -> mask | None``, ``keyframe_scales(image, depth) -> (depth factor, edge length factor)``, and the read-only ``consecutive_lost``,
+``keyframe_mover_votes() -> mask | None``, ``keyframe_depth(image, depth) -> (keyframe depth, edge length factor)``, and the read-only ``consecutive_lost``,
 ``median_depth`` (``vo.tracker.TrackerBase`` holds what both trackers share).
 """
 
@@ -161,10 +161,8 @@ class VisualOdometry:
         if got is None:
             return False
         depth, net_desc = got
-        if self.monocular:  # scale consistency between the keyframes, as far as the tracker trusts geometry
-            c_depth, c_edge = self.tracker.keyframe_scales(frame.image, depth)
-            if c_depth != 1.0:
-                depth = depth * np.float32(c_depth)
+        if self.monocular:  # network depth as the tracker calibrated it (vo.mono.depth_calibration, scale)
+            depth, c_edge = self.tracker.keyframe_depth(frame.image, depth)
             if c_edge != 1.0:
                 T_prev_new = T_prev_new.copy()
                 T_prev_new[:3, 3] *= c_edge

@@ -76,9 +76,10 @@ class TrackerBase:
         self.kf_votes: np.ndarray | None = None
         self.kf_checks = 0
 
-    def keyframe_scales(self, image, depth) -> tuple[float, float]:
-        """Factors for a new keyframe's depth and its edge's length (1, 1: both taken as they come)."""
-        return 1.0, 1.0
+    def keyframe_depth(self, image, depth) -> tuple[np.ndarray, float]:
+        """(the depth a new keyframe ``image`` keeps, a factor for its edge's length): here the
+        depth as it comes and 1."""
+        return depth, 1.0
 
     def keyframe_mover_votes(self) -> np.ndarray | None:
         """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the

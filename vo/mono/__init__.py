@@ -4,16 +4,17 @@
 - ``vo.mono.correspondences``: DIS flow, forward-backward check, flow chaining, grid matches;
 - ``vo.mono.motion``: essential matrix (R, t direction) and PnP-RANSAC on keyframe depth;
 - ``vo.mono.scale``: the essential step's length from DepthNet depth of triangulated inliers;
+- ``vo.mono.depth_calibration``: the DepthNet's depth compression (exponent p) estimated and undone;
 - ``vo.mono.movers``: pixels whose flow disagrees with the rigid flow (moving objects);
 - ``vo.mono.tracker``: ``FlowTracker``, the per-frame model choice (pose mode "flow");
-- ``vo.mono.overlay``: mask overlay images for a person to look at.
+- ``vo.mono.recorder``: per-frame records and the mask overlay images for a person to look at.
 
 ``FlowTracker`` is imported lazily (``vo.config`` imports this package for ``MonoConfig``).
 """
 
-from vo.mono.config import FlowConfig, FlowMaskConfig, MonoConfig, MotionConfig, ScaleConfig
+from vo.mono.config import CalibrationConfig, FlowConfig, FlowMaskConfig, MonoConfig, MotionConfig, ScaleConfig
 
-__all__ = ["FlowConfig", "FlowMaskConfig", "MonoConfig", "MotionConfig", "ScaleConfig", "FlowTracker", "FlowTrackOutcome"]
+__all__ = ["CalibrationConfig", "FlowConfig", "FlowMaskConfig", "MonoConfig", "MotionConfig", "ScaleConfig", "FlowTracker", "FlowTrackOutcome"]
 
 
 def __getattr__(name):

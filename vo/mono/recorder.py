@@ -57,7 +57,8 @@ class MonoRecorder:
         lg = self.logger
         if lg is not None and getattr(lg, "enabled", False):
             lg.log_scalars("mono", {"model": _MODEL_ID.get(rec["model"], -1), "scale": rec["scale"],
-                                    "parallax_px": rec["parallax_px"], "inlier_ratio": rec["inlier_ratio"]})
+                                    "parallax_px": rec["parallax_px"], "inlier_ratio": rec["inlier_ratio"],
+                                    "depth_exponent": rec.get("depth_exponent")})
         if n in self.overlay_at:
             self._overlay(n, frame, outcome, kf_image)
 
@@ -81,6 +82,7 @@ class MonoRecorder:
         return {
             "models": counts,
             "essential_scale_median": float(np.median(scales)) if scales else None,
+            "depth_exponent_final": self.records[-1].get("depth_exponent") if self.records else None,
             "overlays": self.overlays,
             "per_frame": self.records,
         }

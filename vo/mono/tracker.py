@@ -20,6 +20,10 @@ current keyframe (which has DepthNet depth):
    frame (``mask_cur``);
 4. optionally (``MonoConfig.refine``) the dense direct aligner refines the pose, photometric only.
 
+Keyframe depth: the loop passes each new keyframe's DepthNet depth through ``keyframe_depth``,
+which linearises it with the run's depth exponent (``vo.mono.depth_calibration``: a weakly trained
+DepthNet compresses depth, and the essential-matrix frames' triangulations measure by how much).
+
 The interface is ``vo.tracker.Tracker``'s (``set_keyframe``, ``track``, ``keyframe_mover_votes``,
 ``consecutive_lost``, ``median_depth``), so the VO loop can use either.
 """
@@ -36,6 +40,7 @@ from vo.align.result import AlignResult, failed_result, invert_se3, pose_error
 from vo.config import VOConfig
 from vo.edges import sigma_information
 from vo.mono.config import MonoConfig
+from vo.mono.depth_calibration import DepthExponent, inverse_depth_unit_baseline
 from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_matches
 from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, rotation_from_bearings, to_T, translation_given_rotation
 from vo.mono.movers import carry_mask, clean_mask, flow_disagreement
@@ -54,6 +59,7 @@ class FlowTrackOutcome(TrackOutcome):
     inlier_ratio: float = float("nan")
     matches: int = 0
     refined: bool = False
+    depth_exponent: float = 1.0  # the exponent the keyframe's network depth was linearised with
     mask_kf: np.ndarray | None = field(default=None, repr=False)  # flow movers in keyframe pixels
     flow: np.ndarray | None = field(default=None, repr=False)  # keyframe -> current frame
 
@@ -69,6 +75,7 @@ class FlowTrackOutcome(TrackOutcome):
             "inlier_ratio": f(self.inlier_ratio),
             "matches": int(self.matches),
             "refined": bool(self.refined),
+            "depth_exponent": round(float(self.depth_exponent), 4),
             "mask_fraction": None if self.mask_cur is None else round(float(self.mask_cur.mean()), 5),
         }
 
@@ -103,6 +110,9 @@ class FlowTracker(TrackerBase):
         # the last two geometrically tracked frames: one of them may become the next keyframe
         # (a rescue makes the one before the last)
         self._geometry: list[_Tracked] = []
+        self.calibration = DepthExponent(self.mono.calibration)
+        self.kf_exponent = 1.0  # the depth exponent the current keyframe's depth was linearised with
+        self._next_exponent = 1.0
 
     # --- keyframes ------------------------------------------------------------------------------
 
@@ -121,19 +131,26 @@ class FlowTracker(TrackerBase):
         self.K = np.asarray(K, np.float64)
         self.median_depth = float(median_depth)
         self.T_kf_prev = np.eye(4) if T_newkf_prev is None else np.asarray(T_newkf_prev, np.float64)
+        # set by keyframe_depth for the depth it returned (a depth given without it is taken as raw)
+        self.kf_exponent, self._next_exponent = self._next_exponent, 1.0
         self.kf_votes = None
         self.kf_checks = 0
         self.consecutive_lost = 0
         self._geometry = []
         self.chain.reset(image)
 
-    def keyframe_scales(self, image, depth) -> tuple[float, float]:
-        """(factor for ``depth``, factor for the length of the edge to it) when ``image`` with its
-        DepthNet ``depth`` becomes the next keyframe. With c = the factor that brings ``depth`` into
-        the current keyframe's units through the matches that tracked ``image``
+    def keyframe_depth(self, image, depth) -> tuple[np.ndarray, float]:
+        """(the depth the next keyframe ``image`` keeps, a factor for the length of the edge to it).
+
+        The DepthNet ``depth`` is first linearised with the run's depth exponent
+        (``vo.mono.depth_calibration``, ``MonoConfig.calibration``). Then, with c = the factor that
+        brings it into the current keyframe's units through the matches that tracked ``image``
         (``scale.keyframe_depth_correction``): the depth gets c ** ``keyframe_scale_memory``
         (scale propagation), the edge c ** -``edge_length_blend`` (the edge's length taken
         between the two keyframes' depths, in log space, without propagating)."""
+        p = self.calibration.exponent
+        depth = self.calibration.linearise(depth, p)
+        self._next_exponent = p
         a, b = self.mono.keyframe_scale_memory, self.mono.edge_length_blend
         c_depth = c_edge = 1.0
         g = next((g for g in self._geometry if g.image is image), None)
@@ -143,7 +160,9 @@ class FlowTracker(TrackerBase):
                                             g.triangulated)
             if est.valid:
                 c_depth, c_edge = float(est.scale**a), float(est.scale ** (-b))
-        return c_depth, c_edge
+        if c_depth != 1.0:
+            depth = depth * np.float32(c_depth)
+        return depth, c_edge
 
     def _exclude(self) -> np.ndarray | None:
         votes = self.keyframe_mover_votes()
@@ -269,6 +288,8 @@ class FlowTracker(TrackerBase):
 
         if choice is not None:
             inl = m.subset(choice.est.inliers)
+            if choice.model == "essential":
+                self._measure_exponent(inl, choice.T_cur_kf)
             self._geometry = [*self._geometry[-1:], _Tracked(image, inl, choice.T_cur_kf, choice.model == "essential")]
             T_kf_cur = invert_se3(choice.T_cur_kf)
             out = FlowTrackOutcome(
@@ -293,9 +314,17 @@ class FlowTracker(TrackerBase):
                 res = failed_result(T_kf_cur, why, "flow", valid_ratio=valid_ratio, num_points=len(m))
                 out = FlowTrackOutcome(T_kf_cur, "lost", "constant_velocity", res, 0, model="constant_velocity", matches=len(m), flow=flow)
                 self.consecutive_lost += 1
+        out.depth_exponent = self.kf_exponent
         self.chain.commit(flow, valid, gray)
         self._advance(out)
         return out
+
+    def _measure_exponent(self, inl: Matches, T_cur_kf: np.ndarray) -> None:
+        """Feed the depth exponent's estimator with an essential-matrix frame's inliers."""
+        if not self.mono.calibration.enabled:
+            return
+        rho = inverse_depth_unit_baseline(inl.pts_kf, inl.pts_cur, T_cur_kf[:3, :3], T_cur_kf[:3, 3], self.K)
+        self.calibration.update(self.calibration.raw(inl.depth_kf, self.kf_exponent), rho)
 
     def _refine(self, out: FlowTrackOutcome, image, timer) -> None:
         """The direct aligner from the flow pose; kept when it succeeds close to it."""

@@ -116,7 +116,7 @@ def test_keyframe_hint_when_essential_inliers_fall(sc, scene):
 
 
 @pytest.mark.parametrize("memory", [1.0, 0.5, 0.0])
-def test_keyframe_scales_propagate_the_keyframe_units(sc, scene, memory):
+def test_keyframe_depth_propagates_the_keyframe_units(sc, scene, memory):
     """The next keyframe's DepthNet depth in other units (x3 here): scale propagation through the
     tracked matches brings it back into the keyframe's units (factor 1/3); ``keyframe_scale_memory``
     blends that with the network's own scale (factor 1)."""
@@ -126,9 +126,12 @@ def test_keyframe_scales_propagate_the_keyframe_units(sc, scene, memory):
     tr = _tracker(kf, sc, depth_units=2.0, keyframe_scale_memory=memory)
     out = tr.track(nxt.image)
     assert out.model == "essential"
-    c = tr.keyframe_scales(nxt.image, nxt.depth * 3.0)[0]  # the keyframe's units are 2x metres
-    assert c == pytest.approx((2.0 / 3.0) ** memory, rel=0.02)
-    assert tr.keyframe_scales(kf.image, nxt.depth) == (1.0, 1.0)  # an image it did not track: no measurement
+    d_in = nxt.depth * 3.0
+    d_out, c_edge = tr.keyframe_depth(nxt.image, d_in)  # the keyframe's units are 2x metres
+    ok = d_in > 0
+    assert c_edge == 1.0 and np.median(d_out[ok] / d_in[ok]) == pytest.approx((2.0 / 3.0) ** memory, rel=0.02)
+    d_out, c_edge = tr.keyframe_depth(kf.image, nxt.depth)  # an image it did not track: no measurement
+    assert c_edge == 1.0 and np.allclose(d_out, nxt.depth)
 
 
 @pytest.mark.parametrize("triangulated", [True, False])
@@ -161,5 +164,5 @@ def test_edge_length_blend_meets_between_the_two_depths(sc, scene):
     nxt = scene.render(sc.pose((0.3, -0.4, 0.1), (0.04, -0.01, 0.02)))
     tr = _tracker(kf, sc, edge_length_blend=0.5)
     assert tr.track(nxt.image).model == "essential"
-    c_depth, c_edge = tr.keyframe_scales(nxt.image, nxt.depth * 3.0)
-    assert c_depth == 1.0 and c_edge == pytest.approx(np.sqrt(3.0), rel=0.02)
+    d_out, c_edge = tr.keyframe_depth(nxt.image, nxt.depth * 3.0)
+    assert np.allclose(d_out, nxt.depth * 3.0) and c_edge == pytest.approx(np.sqrt(3.0), rel=0.02)
