@@ -112,6 +112,11 @@ class CalibrationConfig:
     exponent_step: float = 0.25
     min_frames: int = 5  # essential-matrix frames measured before the estimate is used (p = 1 till then)
     min_points: int = 50  # triangulated inliers a frame needs to count
+    # A frame's inliers are subsampled to this many for the fit (above FlowConfig.max_matches: all).
+    # 500 cost 0.4 ms per frame instead of 2.1 ms at 1400, but every checkpoint with some depth
+    # structure did worse: KITTI 07 0-79 0.298 vs 0.284 m, 0-159 0.978 vs 0.933 m, 7-Scenes (adapted)
+    # 14.5 vs 13.2 cm, and two more adapted models 1.09 vs 1.05 m, 13.5 vs 11.8 cm.
+    max_points: int = 2000
     fixed_exponent: float = 0.0  # > 0: this exponent for every keyframe, nothing estimated (ablation)
 
     def __post_init__(self):

@@ -54,20 +54,33 @@ def inverse_depth_unit_baseline(pts_kf: np.ndarray, pts_cur: np.ndarray, R: np.n
     return np.where(np.isfinite(rho) & (den > 1e-12), rho, np.nan)
 
 
-def exponent_costs(depth: np.ndarray, rho: np.ndarray, exponents: np.ndarray, huber_k: float = 1.345) -> np.ndarray:
+def exponent_costs(depth: np.ndarray, rho: np.ndarray, exponents: np.ndarray, huber_k: float = 1.345, max_points: int = 500) -> np.ndarray:
     """Robust cost of rho ~ c * depth ** -p for each exponent p (c fitted per p in closed form),
-    residuals in units of the frame's noise scale (1.4826 MAD at the best exponent)."""
+    residuals in units of the frame's noise scale (1.4826 MAD at the least-squares best exponent)."""
     ok = np.isfinite(rho) & np.isfinite(depth) & (depth > 0)
     d, r = np.asarray(depth, np.float64)[ok], np.asarray(rho, np.float64)[ok]
     if len(d) == 0:
         return np.zeros(len(exponents))
+    if len(d) > max_points:  # a regular subsample: the estimate pools many frames anyway
+        keep = np.linspace(0, len(d) - 1, max_points).astype(np.int64)
+        d, r = d[keep], r[keep]
     logx = np.log(d / np.median(d))  # relative depths: no overflow at large exponents
-    X = np.exp(-np.outer(exponents, logx))  # (P, N)
-    c = (X @ r) / np.maximum(np.einsum("pn,pn->p", X, X), 1e-300)
-    res = r[None, :] - c[:, None] * X
-    sigma = max(1.4826 * float(np.min(np.median(np.abs(res), axis=1))), 1e-12)
-    z = np.abs(res) / sigma
-    return np.where(z < huber_k, 0.5 * z * z, huber_k * z - 0.5 * huber_k * huber_k).sum(axis=1)
+    e = np.asarray(exponents, np.float64)
+    if len(e) > 1 and np.allclose(np.diff(e), e[1] - e[0]):  # an even grid: powers by products, not exps
+        X = np.empty((len(e), len(d)))
+        X[0] = np.exp(-e[0] * logx)
+        X[1:] = np.exp(-(e[1] - e[0]) * logx)
+        np.cumprod(X, axis=0, out=X)
+    else:
+        X = np.exp(-np.outer(e, logx))  # (P, N)
+    xx = np.einsum("pn,pn->p", X, X)
+    xr = X @ r
+    c = xr / np.maximum(xx, 1e-300)
+    best = int(np.argmax(xr * c))  # least squares: the smallest r.r - (x.r)^2 / x.x
+    sigma = max(1.4826 * float(np.median(np.abs(r - c[best] * X[best]))), 1e-12)
+    z = np.abs(r[None, :] - c[:, None] * X) * (1.0 / sigma)
+    m = np.minimum(z, huber_k)
+    return (m * (z - 0.5 * m)).sum(axis=1)  # Huber: z^2/2 inside k, k z - k^2/2 beyond
 
 
 class DepthExponent:
@@ -103,7 +116,7 @@ class DepthExponent:
         of its inliers."""
         if not self.cfg.enabled or int(np.isfinite(rho).sum()) < self.cfg.min_points:
             return
-        self.total += exponent_costs(depth_raw, rho, self.exponents)
+        self.total += exponent_costs(depth_raw, rho, self.exponents, max_points=self.cfg.max_points)
         self.frames += 1
 
     def linearise(self, depth_raw: np.ndarray, exponent: float) -> np.ndarray:

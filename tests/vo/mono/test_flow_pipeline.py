@@ -44,6 +44,9 @@ def test_flow_mode_records_models_and_scales(run):
     assert set(m["mono"]["models"]) <= {"essential", "rotation_pnp", "pnp", "posenet", "constant_velocity"}
     assert sum(m["mono"]["models"].values()) == 15
     assert all(r["model"] for r in per)
+    # the depth exponent each frame's keyframe depth was linearised with (1 until it is measured)
+    assert per[0]["depth_exponent"] == 1.0 and all(1.0 <= r["depth_exponent"] <= 10.0 for r in per)
+    assert m["mono"]["depth_exponent_final"] == per[-1]["depth_exponent"]
     assert m["edges"]["covisibility"] == 0  # FLOW_DEFAULTS
     assert json.loads((out / "metrics.json").read_text())["mono"]["models"] == m["mono"]["models"]
     assert load_config(VOConfig, out / "config.yaml").pose == "flow"
