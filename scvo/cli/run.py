@@ -157,6 +157,9 @@ def print_summary(result, out_dir) -> None:
             f"{ev['max_diff']:g} s); RPE/{ev['rpe_delta']} {ev['rpe_unit']} {m['rpe']['trans_rmse']:.4f} m, "
             f"{m['rpe']['rot_rmse_deg']:.3f} deg"
         )
+    p = (m.get("mono") or {}).get("depth_exponent_final")
+    if p is not None and p != 1.0:
+        print(f"network depth linearised with exponent {p:.2f} (the DepthNet compresses depth; mono.calibration)")
     if "map" in m:
         mm = m["map"]
         print(

@@ -174,6 +174,13 @@ class MonoConfig:
     # checkpoints, benches/exp_mono.py): ATE 0 / 0.6 / 0.7 / 0.8 -> 7.24 / 6.99 / 6.81 / 6.24 cm and
     # 0.538 / 0.538 / 0.538 / 0.573 m (KITTI's E inlier ratios are 0.78-0.93).
     keyframe_min_inlier_ratio: float = 0.7
+    # ... but only once the essential matrix's parallax is at least this (px): a keyframe edge is
+    # the direction of its last frame, and at 3 px E's direction was 70-140 deg off on 7-Scenes
+    # (adapted model; bas-relief ambiguity of a small field of view). 0: any parallax. Measured at 5
+    # (benches/exp_mono.py): tuning slices 7-Scenes 0-199 6.85 -> 6.60 cm, KITTI 0-79 unchanged;
+    # 7-Scenes 0-499 17.8 -> 15.5 cm (adapted model 13.7 -> 12.5), 400-499 8.6 -> 3.8 cm, but the
+    # held-out synthetic 16.8 -> 18.3 cm with movers 3.9 -> 8.0 % of the map: off by default.
+    keyframe_min_parallax_px: float = 0.0
     # Covisibility edges (``EdgeConfig.covisibility_keyframes``) and loop-closure verification
     # measured by this tracker's geometry between the two keyframes (``vo.mono.two_view``) rather
     # than by photometric direct alignment on network depth.

@@ -297,7 +297,8 @@ class FlowTracker(TrackerBase):
                 mask_cur=mask_cur, model=choice.model, scale=choice.scale, scale_spread=choice.spread,
                 parallax_px=choice.parallax, inlier_ratio=choice.est.inlier_ratio, matches=len(m), mask_kf=mask_kf, flow=flow,
             )
-            if choice.model == "essential" and choice.est.inlier_ratio < self.mono.keyframe_min_inlier_ratio:
+            if (choice.model == "essential" and choice.est.inlier_ratio < self.mono.keyframe_min_inlier_ratio
+                    and choice.parallax >= self.mono.keyframe_min_parallax_px):
                 out.keyframe_hint = "inliers"
             if self.mono.refine:
                 self._refine(out, image, timer)

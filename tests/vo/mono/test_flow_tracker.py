@@ -113,6 +113,9 @@ def test_keyframe_hint_when_essential_inliers_fall(sc, scene):
     assert out.model == "essential" and out.keyframe_hint is None
     out = _tracker(kf, sc, keyframe_min_inlier_ratio=0.999).track(cur)
     assert out.model == "essential" and out.keyframe_hint == "inliers"
+    # below keyframe_min_parallax_px the low inlier ratio makes no keyframe (E's direction is weak there)
+    out = _tracker(kf, sc, keyframe_min_inlier_ratio=0.999, keyframe_min_parallax_px=out.parallax_px + 1).track(cur)
+    assert out.model == "essential" and out.keyframe_hint is None
 
 
 @pytest.mark.parametrize("memory", [1.0, 0.5, 0.0])
