@@ -95,6 +95,11 @@ class DepthExponent:
         self.reference: float | None = None  # d_ref: the first keyframe's median network depth
 
     @property
+    def estimating(self) -> bool:
+        """Whether frames are measured (on, and no ``fixed_exponent``)."""
+        return self.cfg.enabled and self.cfg.fixed_exponent == 0
+
+    @property
     def exponent(self) -> float:
         """The current estimate (1 until ``min_frames`` frames have been measured, or when off;
         ``fixed_exponent`` when set)."""
@@ -114,7 +119,7 @@ class DepthExponent:
     def update(self, depth_raw: np.ndarray, rho: np.ndarray) -> None:
         """Add one essential-matrix frame: the raw network depth and unit-baseline inverse depth
         of its inliers."""
-        if not self.cfg.enabled or int(np.isfinite(rho).sum()) < self.cfg.min_points:
+        if not self.estimating or int(np.isfinite(rho).sum()) < self.cfg.min_points:
             return
         self.total += exponent_costs(depth_raw, rho, self.exponents, max_points=self.cfg.max_points)
         self.frames += 1

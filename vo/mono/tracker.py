@@ -322,7 +322,7 @@ class FlowTracker(TrackerBase):
 
     def _measure_exponent(self, inl: Matches, T_cur_kf: np.ndarray) -> None:
         """Feed the depth exponent's estimator with an essential-matrix frame's inliers."""
-        if not self.mono.calibration.enabled:
+        if not self.calibration.estimating:  # off, or a fixed exponent: nothing to measure
             return
         rho = inverse_depth_unit_baseline(inl.pts_kf, inl.pts_cur, T_cur_kf[:3, :3], T_cur_kf[:3, 3], self.K)
         self.calibration.update(self.calibration.raw(inl.depth_kf, self.kf_exponent), rho)

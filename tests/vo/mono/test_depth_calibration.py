@@ -69,7 +69,10 @@ def test_linearise_raw_round_trip_and_defaults():
     assert lin[0, 2] == 0 and lin[1, 2] == 0  # no depth stays no depth
     np.testing.assert_allclose(lin[0, 0], 0.205 * (0.18 / 0.205) ** 4, rtol=1e-5)
     np.testing.assert_allclose(est.raw(lin[:, :2], 4.0), d[:, :2], rtol=1e-5)
-    assert DepthExponent(CalibrationConfig(fixed_exponent=3.0)).exponent == 3.0
+    fixed = DepthExponent(CalibrationConfig(fixed_exponent=3.0))
+    assert fixed.exponent == 3.0 and not fixed.estimating
+    fixed.update(np.full(100, 0.2), np.full(100, 0.1))  # nothing is measured with a fixed exponent
+    assert fixed.frames == 0 and not fixed.total.any()
     assert DepthExponent(CalibrationConfig(enabled=False, fixed_exponent=3.0)).exponent == 1.0
     with pytest.raises(ValueError):
         CalibrationConfig(exponent_range=(2.0, 10.0))
