@@ -8,7 +8,9 @@ Prints, on the same frames at the same size, in alternating rounds (medians over
   breakdown of the median round;
 - Open3D's tensor RGB-D odometry alone (hybrid, 3 scales, the iteration counts and loss gates of
   ``vo.align.Open3DOdometryConfig``), frame to frame from an identity guess, chained: the time of
-  building the current RGBD image and the odometry call;
+  building the current RGBD image and the odometry call, with OMP_WAIT_POLICY=ACTIVE and PASSIVE,
+  the faster being the round's baseline;
+- every run in a fresh process after a 30-frame warm-up run (Open3D imported before any timing);
 - the ratio scvo / Open3D per round and its median, and both ATEs (SE(3) Umeyama, 0.02 s association);
 - peak RSS of the full loop at 250 and 1000 frames, each in a fresh process. The excerpt has 500
   frames: the 1000-frame run plays it forward, backward and forward again (a continuous camera
@@ -121,41 +123,70 @@ def run_open3d(seq) -> dict:
     return {"ms_per_frame": 1e3 * spent / len(T), "ate_m": ev.ate.rmse, "failed": failed, "frames": len(T)}
 
 
-def bench_speed(frames: int, rounds: int, read_threads: int) -> None:
-    import open3d as o3d
-    import torch
+def speed_worker(who: str, frames: int, read_threads: int) -> dict:
+    """One timed run in this (fresh) process, after a 30-frame warm-up run of the same code (first-call
+    costs: Open3D's import, ~3 s, and its kernels' set-up are paid outside the timing, for both)."""
+    import open3d  # noqa: F401  (imported before any timing: scvo imports it lazily at its first fusion)
 
     from sequences import open_sequence
 
     seq = open_sequence(SEVEN, size=SIZE, end=frames)
-    print(f"7-Scenes {SEVEN.name}: {len(seq)} frames at {SIZE[0]}x{SIZE[1]}, sensor depth; {os.cpu_count()} CPUs, "
-          f"torch threads {torch.get_num_threads()}, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, "
-          f"Open3D {o3d.__version__}; {rounds} alternating rounds; scvo read_threads {read_threads}")
-    scvo, o3d_runs = [], []
     with tempfile.TemporaryDirectory() as d:
-        for k in range(rounds):
-            order = ("open3d", "scvo") if k % 2 == 0 else ("scvo", "open3d")
-            for who in order:
-                load = os.getloadavg()[0]
-                if who == "scvo":
-                    m = run_scvo(seq, Path(d) / f"scvo{k}", read_threads)
-                    m["load"] = load
-                    scvo.append(m)
-                    print(f"  round {k + 1} scvo full loop   {m['bench_ms_per_frame']:7.1f} ms/frame  ATE "
-                          f"{100 * m['ate']['rmse']:.2f} cm  ({m['keyframes']} keyframes, load {load:.1f})")
-                else:
-                    r = run_open3d(seq)
-                    r["load"] = load
-                    o3d_runs.append(r)
-                    print(f"  round {k + 1} Open3D odometry  {r['ms_per_frame']:7.1f} ms/frame  ATE "
+        if who == "open3d":
+            run_open3d(seq[:30])
+            return run_open3d(seq)
+        run_scvo(seq[:30], Path(d) / "warm", read_threads)
+        m = run_scvo(seq, Path(d) / "run", read_threads)
+    keep = ("bench_ms_per_frame", "bench_stages", "ate", "keyframes", "frames", "frames_lost", "timings", "wall_s")
+    return {k: m[k] for k in keep}
+
+
+def _in_subprocess(who: str, frames: int, read_threads: int, omp_wait_policy: str) -> dict:
+    env = {**os.environ, "OMP_WAIT_POLICY": omp_wait_policy}
+    out = subprocess.run(
+        [sys.executable, __file__, "--speed-worker", who, "--frames", str(frames), "--read-threads", str(read_threads)],
+        capture_output=True, text=True, check=True, cwd=REPO, env=env,
+    ).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def bench_speed(frames: int, rounds: int, read_threads: int) -> None:
+    import open3d as o3d
+    import torch
+
+    print(f"7-Scenes {SEVEN.name}: {frames} frames at {SIZE[0]}x{SIZE[1]}, sensor depth; {os.cpu_count()} CPUs, "
+          f"torch threads {torch.get_num_threads()}, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, "
+          f"Open3D {o3d.__version__}; {rounds} alternating rounds, each run in a fresh process after a warm-up; "
+          f"scvo read_threads {read_threads}")
+    # Open3D's OpenMP kernels are many short parallel regions: with OMP_WAIT_POLICY=PASSIVE (what scvo
+    # sets for itself) its odometry measured 30-65 ms per frame, with ACTIVE 27 ms. The baseline of a
+    # round is the faster of the two; scvo runs as a user gets it (PASSIVE, set by the vo package).
+    scvo, o3d_runs = [], []
+    for k in range(rounds):
+        order = ("open3d", "scvo") if k % 2 == 0 else ("scvo", "open3d")
+        for who in order:
+            load = os.getloadavg()[0]
+            if who == "scvo":
+                m = _in_subprocess("scvo", frames, read_threads, "PASSIVE")
+                m["load"] = load
+                scvo.append(m)
+                print(f"  round {k + 1} scvo full loop             {m['bench_ms_per_frame']:7.1f} ms/frame  ATE "
+                      f"{100 * m['ate']['rmse']:.2f} cm  ({m['keyframes']} keyframes, load {load:.1f})")
+            else:
+                runs = {pol: _in_subprocess("open3d", frames, read_threads, pol) for pol in ("ACTIVE", "PASSIVE")}
+                for pol, r in runs.items():
+                    print(f"  round {k + 1} Open3D odometry ({pol:7s})  {r['ms_per_frame']:7.1f} ms/frame  ATE "
                           f"{100 * r['ate_m']:.2f} cm  (load {load:.1f})")
+                best = min(runs.values(), key=lambda r: r["ms_per_frame"])
+                best["load"] = load
+                o3d_runs.append(best)
     ratios = [s["bench_ms_per_frame"] / o["ms_per_frame"] for s, o in zip(scvo, o3d_runs)]
     med = int(np.argsort([s["bench_ms_per_frame"] for s in scvo])[len(scvo) // 2])
     ms = scvo[med]
     print(f"\nscvo full loop (tracking, masks, graph, live fusion; reading excluded): median "
           f"{np.median([s['bench_ms_per_frame'] for s in scvo]):.1f} ms/frame, ATE {100 * ms['ate']['rmse']:.2f} cm "
           f"(graph + loops, {ms['frames_lost']} frames lost)")
-    print(f"Open3D RGB-D odometry alone (hybrid, 3 scales, frame to frame, chained): median "
+    print(f"Open3D RGB-D odometry alone (hybrid, 3 scales, frame to frame, chained; the faster wait policy): median "
           f"{np.median([o['ms_per_frame'] for o in o3d_runs]):.1f} ms/frame, ATE {100 * o3d_runs[0]['ate_m']:.2f} cm")
     print(f"ratio scvo / Open3D per round: {', '.join(f'{r:.2f}' for r in ratios)}; median {np.median(ratios):.2f}x")
     calls = ms["timings"]["per_call"]
@@ -194,10 +225,14 @@ def main() -> int:
     p.add_argument("--read-threads", type=int, default=0,
                    help="scvo's VOConfig.read_threads in the speed rounds (0: frames read in the loop, as Open3D's "
                         "are; a reading thread competes for the GIL and the cores with the loop)")
+    p.add_argument("--speed-worker", choices=("scvo", "open3d"), help=argparse.SUPPRESS)
     p.add_argument("--child", type=int, help=argparse.SUPPRESS)
     p.add_argument("--child-seq", help=argparse.SUPPRESS)
     p.add_argument("--child-out", help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.speed_worker:
+        print(json.dumps(speed_worker(args.speed_worker, args.frames, args.read_threads)))
+        return 0
     if args.child:
         from sequences import open_sequence
 

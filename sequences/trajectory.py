@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -279,19 +280,33 @@ def write_tum_trajectory(path: str | os.PathLike, traj: Trajectory, header: str 
 
 
 class TumTrajectoryWriter:
-    """Appends poses line by line and flushes each, so an interrupted run leaves a valid prefix."""
+    """Appends poses line by line, so an interrupted run leaves a valid prefix.
 
-    def __init__(self, path: str | os.PathLike, header: str | None = None):
+    ``flush_interval_s``: a line reaches the file at most this long after it was written (0: each
+    line is flushed at once). A flush is a system call that cost ~1 ms per frame on the project's
+    VM, a twentieth of the RGB-D loop; what is buffered is flushed by ``close`` (which every exit
+    of the VO loop, Ctrl-C included, reaches) and lost only if the process is killed outright."""
+
+    def __init__(self, path: str | os.PathLike, header: str | None = None, flush_interval_s: float = 0.0):
+        if not flush_interval_s >= 0:
+            raise ValueError(f"TumTrajectoryWriter: flush_interval_s must be >= 0, got {flush_interval_s!r}")
         self.path = Path(path)
+        self.flush_interval_s = float(flush_interval_s)
         self._f = open(self.path, "w")
         if header:
             self._f.write(f"# {header}\n")
         self._f.write("# timestamp tx ty tz qx qy qz qw\n")
-        self._f.flush()
+        self.flush()
 
     def write(self, timestamp: float, T_world_cam: np.ndarray) -> None:
         self._f.write(format_tum_line(timestamp, T_world_cam))
+        if time.monotonic() - self._flushed_at >= self.flush_interval_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Everything written so far into the file (readers see it)."""
         self._f.flush()
+        self._flushed_at = time.monotonic()
 
     def close(self) -> None:
         if not self._f.closed:

@@ -114,7 +114,8 @@ class VisualOdometry:
             save_config(cfg, tmp)  # exactly the configuration that runs
         try:
             self.traj_writer = TumTrajectoryWriter(
-                self.out / outputs.TRAJECTORY, header=f"scvo run {sequence.name}: live (pre-optimisation) poses"
+                self.out / outputs.TRAJECTORY, header=f"scvo run {sequence.name}: live (pre-optimisation) poses",
+                flush_interval_s=cfg.output.trajectory_flush_s,
             )
         except OSError as exc:
             raise outputs.OutputWriteError(f"{self.out / outputs.TRAJECTORY}: {outputs.describe_os_error(exc)}") from None

@@ -145,3 +145,26 @@ def test_ground_truth_round_trips_through_a_tum_file(shared_data, tmp_path):
         for f in seq[:5]:
             w.write(f.timestamp, f.T_world_cam)
     assert len(read_tum_trajectory(tmp_path / "stream.txt")) == 5
+
+
+def test_trajectory_writer_flushes_within_its_interval(tmp_path):
+    import time
+
+    from sequences import TumTrajectoryWriter
+
+    T = np.eye(4)
+    lines = lambda: [ln for ln in (tmp_path / "s.txt").read_text().splitlines() if not ln.startswith("#")]  # noqa: E731
+    w = TumTrajectoryWriter(tmp_path / "s.txt", flush_interval_s=0.2)
+    w.write(0.0, T)  # the first line after the header's flush waits for the interval
+    assert lines() == []
+    time.sleep(0.25)
+    w.write(0.1, T)  # the interval has passed: both lines are flushed
+    assert len(lines()) == 2
+    w.write(0.2, T)
+    w.close()  # close flushes what is buffered
+    assert len(read_tum_trajectory(tmp_path / "s.txt")) == 3
+    with TumTrajectoryWriter(tmp_path / "s.txt") as w0:  # 0: each line at once
+        w0.write(0.0, T)
+        assert len(lines()) == 1
+    with pytest.raises(ValueError, match="flush_interval_s"):
+        TumTrajectoryWriter(tmp_path / "t.txt", flush_interval_s=-1)

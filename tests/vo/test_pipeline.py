@@ -3,6 +3,7 @@ and on a slice of the real 7-Scenes excerpt: the known trajectory is recovered, 
 written and valid, an interrupted run leaves a valid prefix, tracking loss is detected and recovered
 from, the masks keep movers out of the map, loop closures reduce drift, monocular mode runs."""
 
+import dataclasses
 import json
 import math
 
@@ -131,7 +132,8 @@ def test_interrupt_leaves_a_valid_prefix_and_metrics(synth, tmp_path):
         if n == 15:
             raise KeyboardInterrupt
 
-    cfg = VOConfig(size=SIZE, output=FAST_OUT)
+    # every line flushed at once, so the live file holds exactly the frames before the hook
+    cfg = VOConfig(size=SIZE, output=dataclasses.replace(FAST_OUT, trajectory_flush_s=0.0))
     result = run_vo(open_sequence(synth), cfg, tmp_path, progress=False, on_frame=hook)
     assert live_lines == [10]
     assert result.interrupted
