@@ -61,7 +61,8 @@ def adapt_for_run(sequence, out_dir, cfg, *, minutes: float | None = None, seque
         result = adapt(sequence, where, acfg, progress=progress)
         model = str(result.model_path)
         done = "reused the finished adaptation" if result.reused else f"adapted in {result.wall_s:.0f} s"
-        log(f"monocular: {done}: {result.iterations} iterations, {result.train_s:.0f} s of training -> {model}")
+        log(f"monocular: {done}: {result.iterations} iterations, {result.train_s:.0f} s of training, "
+            f"frame skip {result.frame_skip} -> {model}")
     mc = load_checkpoint(model, build=False).model_config
     changes = {"net": dataclasses.replace(cfg.net, checkpoint=model)}
     if not size_given:

@@ -40,7 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="teacher for SC-DepthV3 (synthetic | folder:PATH | torchscript:FILE | onnx:FILE); default V1")
     parser.add_argument("--batch-size", type=int, metavar="B", help="snippets per step (default 4)")
     parser.add_argument("--lr", type=float, metavar="LR", help="Adam learning rate (default 1e-4)")
-    parser.add_argument("--frame-skip", type=int, metavar="K", help="references are t-K and t+K (default 1)")
+    parser.add_argument("--frame-skip", type=int, metavar="K",
+                        help="references are t-K and t+K (default 1; 0: K from the video's motion, so that "
+                             "the references move ~3 px at the training size)")
     parser.add_argument("--threads", type=int, metavar="N", help="torch threads (default: torch's)")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), help="default auto (CUDA when available)")
     parser.add_argument("--guess-intrinsics", action="store_true",
@@ -110,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
     how = ("reused (its budget was already spent; a larger --adapt-minutes trains on)" if result.reused
            else f"{'resumed, ' if result.resumed else ''}{result.wall_s:.0f} s with set-up")
     warm = result.warm_start or "random init"
-    print(f"adapted ({result.mode}, from {warm}): {result.iterations} iterations, {result.train_s:.0f} s of training, "
+    print(f"adapted ({result.mode}, from {warm}, frame skip {result.frame_skip}): {result.iterations} iterations, "
+          f"{result.train_s:.0f} s of training, "
           f"{how} -> {result.model_path}")
     return 0

@@ -139,3 +139,21 @@ def test_warm_started_adaptation_trains_at_the_sequence_aspect(synth_dir, tmp_pa
     warm = save_checkpoint(tmp_path / "warm.ckpt", DepthNet(cfg), PoseNet(cfg))
     tcfg = train_config(str(synth_dir), tmp_path / "run", tiny(warm_start=str(warm), size=None))
     assert (tcfg.data.width, tcfg.data.height) == (128, 96)  # 12288 px at 4:3, nearest to 8192 px at 6:5
+
+
+def test_frame_skip_from_the_motion_unless_given(adapted, synth_dir, tmp_path):
+    """frame_skip 0: k chosen from the video's own frames (recorded in the result and the model's
+    training config), capped so half the frames stay targets; a given k (default 1) is kept."""
+    from training.adapt import auto_frame_skip
+
+    out, r = adapted
+    assert r.frame_skip == 1
+    k, motion_px = auto_frame_skip(str(synth_dir), tiny(), (64, 64))
+    assert motion_px > 0 and 1 <= k <= 2  # 10 frames: t - k .. t + k leaves half as targets for k <= 2
+    assert train_config(str(synth_dir), tmp_path / "x", tiny(frame_skip=0)).data.frame_skip == k
+    assert train_config(str(synth_dir), tmp_path / "x", tiny(frame_skip=2)).data.frame_skip == 2
+    r0 = adapt(synth_dir, tmp_path / "auto", tiny(frame_skip=0, minutes=0.01), progress=False)
+    assert r0.frame_skip == k
+    assert load_checkpoint(r0.model_path, build=False).training_config["data"]["frame_skip"] == k
+    with pytest.raises(ValueError, match="frame_skip >= 0"):
+        AdaptConfig(frame_skip=-1)

@@ -83,3 +83,32 @@ def test_unknown_measure():
     g = np.zeros((8, 8), np.uint8)
     with pytest.raises(ValueError, match="measure"):
         pair_motion(g, g, "sift")
+
+
+def _shifted_frames(step_px: float, n: int = 30, size=(160, 128)) -> list[np.ndarray]:
+    """A textured image panning ``step_px`` pixels per frame (at ``size``), rendered by warping."""
+    rng = np.random.default_rng(1)
+    base = cv2.GaussianBlur(rng.integers(0, 256, (size[1] + 40, size[0] + 400, 3)).astype(np.uint8), (5, 5), 1.5)
+    frames = []
+    for i in range(n):
+        M = np.float32([[1, 0, -step_px * i - 20], [0, 1, -20]])
+        frames.append(cv2.warpAffine(base, M, size, flags=cv2.INTER_LINEAR))
+    return frames
+
+
+@pytest.mark.parametrize("step, expected", [(0.5, 6), (1.0, 3), (3.5, 1), (0.1, 8)])
+def test_frame_skip_for_motion_reaches_the_target_parallax(step, expected):
+    from training.data.motion import frame_skip_for_motion
+
+    k, med = frame_skip_for_motion(_shifted_frames(step, n=40), (160, 128), target_px=3.0, max_skip=8)
+    assert med == pytest.approx(step, rel=0.25, abs=0.05)
+    assert k == min(8, max(1, int(np.ceil(3.0 / med))))  # the smallest skip reaching 3 px, within 1 .. 8
+    assert abs(k - expected) <= 1  # expected: ceil(3 / true step)
+
+
+def test_frame_skip_for_motion_keeps_half_the_frames_as_targets():
+    from training.data.motion import frame_skip_for_motion
+
+    k, _ = frame_skip_for_motion(_shifted_frames(0.2, n=13), (160, 128), target_px=3.0, max_skip=8)
+    assert k == 3  # (13 - 1) // 4: t - k .. t + k leaves at least half of 13 frames as targets
+    assert frame_skip_for_motion(_shifted_frames(1.0, n=2), (160, 128), 3.0, 8)[0] == 1

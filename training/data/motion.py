@@ -86,3 +86,32 @@ def moving_targets(motion: np.ndarray, num_frames: int, frame_skip: int, min_mot
     t = np.arange(k, num_frames - k)
     keep[t] = (motion[t - k] >= min_motion) & (motion[t] >= min_motion)
     return keep
+
+
+def frame_skip_for_motion(images, train_size: tuple[int, int], target_px: float, max_skip: int,
+                          pairs: int = 48, analysis_width: int = 160) -> tuple[int, float]:
+    """(the frame skip k whose pairs move about ``target_px``, the median motion of adjacent frames).
+
+    ``images``: a sequence of (H, W, 3) uint8 frames (indexable, ``len``). The ``flow`` motion of up to
+    ``pairs`` adjacent pairs spread over the sequence, in training pixels, is taken as growing in
+    proportion to the skip: k = ceil(target_px / median), clipped to 1 .. ``max_skip`` and to what
+    leaves half the frames as targets. A 30 Hz hand-held camera moves about a pixel per frame at
+    160x128: with t +- 1 the parallax the photometric loss learns depth from is sub-pixel.
+    """
+    n = len(images)
+    if n < 3:
+        return 1, float("nan")
+    starts = np.unique(np.linspace(0, n - 2, min(int(pairs), n - 1)).round().astype(int))
+    first = np.asarray(images[int(starts[0])])
+    size = analysis_size((first.shape[1], first.shape[0]), analysis_width)
+    px_scale = (train_size[0] / size[0], train_size[1] / size[1])
+    motion = []
+    for i in starts:  # ascending: a video decodes forward
+        a = to_grey(np.asarray(images[int(i)]), size)
+        b = to_grey(np.asarray(images[int(i) + 1]), size)
+        motion.append(pair_motion(a, b, "flow", px_scale))
+    med = float(np.median(motion))
+    limit = max(1, min(int(max_skip), (n - 1) // 4))  # t - k .. t + k: at least half the frames stay targets
+    if not med > 0:
+        return limit, med
+    return int(np.clip(np.ceil(target_px / med - 1e-9), 1, limit)), med
