@@ -44,7 +44,7 @@ def test_adapt_writes_a_model_and_reuses_it(synth_dir, tmp_path, capsys):
             "--size", "64x64", "--batch-size", "2", *FAST]
     assert main(argv) == 0
     line = capsys.readouterr().out
-    assert "adapted (v1, from random init)" in line and str(out / "model.ckpt") in line
+    assert "adapted (v1, from random init, frame skip 1)" in line and str(out / "model.ckpt") in line
     ckpt = load_checkpoint(out / "model.ckpt")
     assert ckpt.model_config.width == 64 and ckpt.extra is None
     assert main(argv) == 0
