@@ -159,7 +159,7 @@ def bench_speed(frames: int, rounds: int, read_threads: int) -> None:
           f"Open3D {o3d.__version__}; {rounds} alternating rounds, each run in a fresh process after a warm-up; "
           f"scvo read_threads {read_threads}")
     # Open3D's OpenMP kernels are many short parallel regions: with OMP_WAIT_POLICY=PASSIVE (what scvo
-    # sets for itself) its odometry measured 30-65 ms per frame, with ACTIVE 27 ms. The baseline of a
+    # sets for itself) its odometry measured 31.8-60.3 ms per frame, with ACTIVE 26.7-35.0. The baseline of a
     # round is the faster of the two; scvo runs as a user gets it (PASSIVE, set by the vo package).
     scvo, o3d_runs = [], []
     for k in range(rounds):

@@ -284,7 +284,7 @@ class TumTrajectoryWriter:
 
     ``flush_interval_s``: a line reaches the file at most this long after it was written (0: each
     line is flushed at once). A flush is a system call that cost ~1 ms per frame on the project's
-    VM, a twentieth of the RGB-D loop; what is buffered is flushed by ``close`` (which every exit
+    VM; what is buffered is flushed by ``close`` (which every exit
     of the VO loop, Ctrl-C included, reaches) and lost only if the process is killed outright."""
 
     def __init__(self, path: str | os.PathLike, header: str | None = None, flush_interval_s: float = 0.0):

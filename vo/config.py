@@ -184,15 +184,15 @@ class OutputConfig:
     live_delay_keyframes: int = 5
     fusion_every_keyframes: int = 1  # fuse every N-th keyframe
     # trajectory.txt's live lines reach the file at most this long after each frame (0: every frame
-    # is flushed; a flush cost ~1 ms per frame, 6 % of the RGB-D loop, on the project's VM)
+    # is flushed; a flush cost ~1 ms per frame on the project's VM)
     trajectory_flush_s: float = 0.5
+    map_eval: bool = True  # accuracy/completion vs scene_static.ply when the sequence has one
+    map_eval_samples: int = 100_000
+    map_eval_threshold: float = 0.05  # metres
 
     def __post_init__(self):
         if not self.trajectory_flush_s >= 0:
             raise ValueError(f"OutputConfig.trajectory_flush_s must be >= 0 seconds, got {self.trajectory_flush_s!r}")
-    map_eval: bool = True  # accuracy/completion vs scene_static.ply when the sequence has one
-    map_eval_samples: int = 100_000
-    map_eval_threshold: float = 0.05  # metres
 
 
 @dataclass

@@ -129,3 +129,9 @@ def test_guessed_intrinsics_are_refused_by_the_library_too(tmp_path):
     # accepted, it then fails on the missing depth (no checkpoint): the auto-depth rule's message
     with pytest.raises(ValueError, match="monocular mode needs --checkpoint"):
         run_vo(seq, VOConfig(size=(128, 96), accept_guessed_intrinsics=True), tmp_path / "out", progress=False)
+
+
+def test_a_negative_trajectory_flush_interval_is_refused():
+    with pytest.raises(ValueError, match=r"trajectory_flush_s must be >= 0"):
+        apply_overrides(VOConfig(), {"output.trajectory_flush_s": -0.5})
+    assert apply_overrides(VOConfig(), {"output.trajectory_flush_s": 0.0}).output.trajectory_flush_s == 0.0
