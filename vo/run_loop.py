@@ -172,7 +172,7 @@ class VisualOdometry:
         )
         rec = kf.record
         kw = {} if reason != "rescue" else {"prev_mask": prev_mask}
-        self.tracker.set_keyframe(kf.image, kf.depth, frame.K, rec.median_depth, kf.mask, aligner=kf.aligner, **kw)
+        self.tracker.set_keyframe(kf.image, kf.depth, frame.K, rec.median_depth, kf.mask, aligner=kf.aligner, kf_id=rec.kf_id, **kw)
         self.kf_id = rec.kf_id
         self.frames_since_kf = 0
         if self.logger.enabled:
@@ -332,6 +332,9 @@ class VisualOdometry:
             scales = self.graph.all_scales()
             refs = {i: (rec.kf_id, rec.T_kf_frame) for i, rec in enumerate(self.frames)}
             world = reexpress_non_keyframes(refs, T_world_kf, scales if self.keyframes.use_sim3 else None)
+        bundle = None
+        if getattr(self.tracker, "tracks", None) is not None:  # monocular flow tracker: bundle adjustment
+            world, T_world_kf, bundle = self._bundle_adjust(refs, world, T_world_kf, scales)
         traj = Trajectory(np.asarray([rec.timestamp for rec in self.frames]), np.stack([world[i] for i in range(n)]))
         records = list(self.store.records.values())
         with self.timer.stage("write"):
@@ -360,6 +363,8 @@ class VisualOdometry:
         metrics.update(self._metrics(records, interrupted))
         if self.mono_log is not None:
             metrics["mono"] = self.mono_log.summary()
+            if bundle is not None:
+                metrics["mono"]["bundle_adjustment"] = bundle.record()
         frame_indices = [rec.index for rec in self.frames]
         report.evaluate_run(self.out, self.seq, traj, frame_indices, mesh, self.cfg, metrics, self.describe, self.timer)
         metrics["wall_s"]["finish"] = time.perf_counter() - self.t_loop_end
@@ -367,6 +372,22 @@ class VisualOdometry:
         report.finish_timing(metrics, self.timer, n, self.t_start)
         outputs.write_json(self.out / outputs.METRICS, metrics)
         return VOResult(self.out, traj, records, metrics, interrupted, signal_name)
+
+    def _bundle_adjust(self, refs, world, T_world_kf, scales):
+        """(frame poses, keyframe poses, ``BundleResult``) after ``vo.mono.bundle``: the keyframes
+        refined, the frames between them following (``spread_corrections``)."""
+        from vo.mono.bundle import bundle_adjust, spread_corrections
+
+        sim3 = scales if self.keyframes.use_sim3 else None
+        with self.timer.stage("bundle_adjustment"):
+            bundle = bundle_adjust(self.tracker.tracks.table(), T_world_kf, sim3, self.K, self.cfg.mono.bundle)
+            if not bundle.applied:
+                return world, T_world_kf, bundle
+            attached = reexpress_non_keyframes(refs, bundle.T_world_kf, sim3)
+            kf_index = {k: rec.frame_index for k, rec in self.store.records.items()}
+            frame_index = {i: rec.index for i, rec in enumerate(self.frames)}
+            world = spread_corrections(refs, frame_index, kf_index, attached, world, T_world_kf, bundle.T_world_kf)
+        return world, bundle.T_world_kf, bundle
 
     def _metrics(self, records, interrupted: bool) -> dict:
         return report.run_metrics(

@@ -119,13 +119,15 @@ class Tracker(TrackerBase):
         T_newkf_prev: np.ndarray | None = None,
         aligner=None,
         prev_mask=_KEEP,
+        kf_id: int | None = None,
     ) -> None:
         """Track against a new keyframe from now on. ``T_newkf_prev``: the previous frame's pose in
         the new keyframe (identity when the new keyframe *is* the previous frame, the usual case).
         ``aligner``: one already prepared for this keyframe (else it is prepared here).
         ``prev_mask``: movers in the previous frame, excluded from the next alignment (default: the
         mask the last tracked frame found; a rescue keyframe made from an earlier frame passes its
-        mask). A new keyframe ends a tracking loss (``consecutive_lost`` = 0)."""
+        mask). A new keyframe ends a tracking loss (``consecutive_lost`` = 0). ``kf_id``: its
+        pose-graph id (used by the flow tracker's tracks; unused here)."""
         if aligner is None:
             aligner = make_aligner(self.cfg.align)
             aligner.set_keyframe(image, depth, K, exclude_mask)

@@ -160,6 +160,13 @@ def print_summary(result, out_dir) -> None:
     p = (m.get("mono") or {}).get("depth_exponent_final")
     if p is not None and p != 1.0:
         print(f"network depth linearised with exponent {p:.2f} (the DepthNet compresses depth; mono.calibration)")
+    ba = (m.get("mono") or {}).get("bundle_adjustment")
+    if ba is not None:
+        if ba["applied"]:
+            print(f"bundle adjustment: {ba['landmarks']} landmarks, {ba['observations']} observations "
+                  f"({ba['outliers']} outliers dropped), reprojection RMS {ba['rms_px_after']:.2f} px, {ba['seconds']:.1f} s")
+        else:
+            print(f"bundle adjustment not applied ({ba['reason']}): keyframe poses from the pose graph")
     if "map" in m:
         mm = m["map"]
         print(

@@ -146,6 +146,61 @@ class FlowMaskConfig:
 
 
 @dataclass
+class TrackConfig:
+    """Points followed from keyframe to keyframe (``vo.mono.tracks``) for bundle adjustment."""
+
+    # Each keyframe spawns tracks on this grid (one per cell: carried ones keep theirs). Tuning
+    # slices (7-Scenes 0-199, KITTI 07 0-79) at 8 / 5 / 4 / 3 px: 4.51 / 4.05 / 4.10 / 4.03 cm and
+    # 0.169 / 0.123 / 0.126 / 0.148 m (3 px: 5600 landmarks, 6.5 s on KITTI).
+    grid_step_px: int = 5
+    border_px: int = 4
+    klt_window_px: int = 9  # re-tracked from the old keyframe's image by KLT, started at the flow's position
+    klt_max_shift_px: float = 2.0  # KLT moved it farther from the flow's position: the track ends
+
+    def __post_init__(self):
+        if self.grid_step_px < 1 or self.border_px < 0 or self.klt_window_px < 3 or self.klt_max_shift_px <= 0:
+            raise ValueError("TrackConfig: need grid_step_px >= 1, border_px >= 0, klt_window_px >= 3, klt_max_shift_px > 0")
+
+
+@dataclass
+class BundleConfig:
+    """Bundle adjustment of the keyframes at the end of the run (``vo.mono.bundle``, GTSAM).
+
+    Keyframe poses and the tracks' landmarks are optimised over reprojection errors (robust),
+    with the pose graph's result as a prior in what monocular geometry cannot measure: each
+    consecutive keyframe edge keeps its length (the network's scale, ``length_sigma_ratio``) and,
+    loosely, its rotation and direction. Geometry over many keyframes then settles rotation and
+    direction, which two views with a few pixels of parallax do not."""
+
+    enabled: bool = True
+    tracks: TrackConfig = field(default_factory=TrackConfig)
+    min_observations: int = 3  # keyframes a track must be seen in to make a landmark
+    pixel_sigma: float = 1.0
+    huber_k: float = 1.345  # in sigmas
+    # the edge prior's sigmas: along the translation x its length, across it x its length, rotation
+    length_sigma_ratio: float = 0.05
+    direction_sigma_ratio: float = 1.0
+    rotation_sigma_deg: float = 5.0
+    # an edge shorter than this x the median edge length gets the sigmas of one this long
+    min_length_ratio: float = 0.1
+    max_iterations: int = 30
+    # observations reprojecting worse are dropped: after the structure-only stage (poses still the
+    # pose graph's), and after the first joint solve
+    structure_outlier_px: float = 10.0
+    outlier_px: float = 3.0
+    min_inlier_share: float = 0.9  # the joint solve must keep this share of them within outlier_px (else not applied)
+    max_landmarks: int = 20000  # a regular subsample above this
+
+    def __post_init__(self):
+        if self.min_observations < 2 or min(self.pixel_sigma, self.huber_k, self.outlier_px, self.structure_outlier_px) <= 0:
+            raise ValueError("BundleConfig: need min_observations >= 2 and pixel_sigma, huber_k, outlier_px, structure_outlier_px > 0")
+        if min(self.length_sigma_ratio, self.direction_sigma_ratio, self.rotation_sigma_deg, self.min_length_ratio) <= 0:
+            raise ValueError("BundleConfig: the prior's sigmas and min_length_ratio must be > 0")
+        if self.max_iterations < 1 or self.max_landmarks < 1 or not 0 <= self.min_inlier_share <= 1:
+            raise ValueError("BundleConfig: need max_iterations >= 1, max_landmarks >= 1, min_inlier_share in [0, 1]")
+
+
+@dataclass
 class MonoConfig:
     """Monocular flow tracker (pose mode "flow"): geometry for R and t direction, DepthNet for scale."""
 
@@ -154,6 +209,7 @@ class MonoConfig:
     scale: ScaleConfig = field(default_factory=ScaleConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     mask: FlowMaskConfig = field(default_factory=FlowMaskConfig)
+    bundle: BundleConfig = field(default_factory=BundleConfig)
     # Optional refinement: the dense direct aligner started at the flow pose (photometric only),
     # kept when it succeeds within refine_max_change_* of the flow pose.
     refine: bool = False

@@ -20,6 +20,9 @@ current keyframe (which has DepthNet depth):
    frame (``mask_cur``);
 4. optionally (``MonoConfig.refine``) the dense direct aligner refines the pose, photometric only.
 
+Keyframes: each joins ``tracks`` (``vo.mono.tracks``; points carried from the previous keyframe by
+the flow that tracked it), which the loop bundle-adjusts at the end of the run (``vo.mono.bundle``).
+
 Keyframe depth: the loop passes each new keyframe's DepthNet depth through ``keyframe_depth``,
 which linearises it with the run's depth exponent (``vo.mono.depth_calibration``: a weakly trained
 DepthNet compresses depth, and the essential-matrix frames' triangulations measure by how much).
@@ -41,10 +44,11 @@ from vo.config import VOConfig
 from vo.edges import sigma_information
 from vo.mono.config import MonoConfig
 from vo.mono.depth_calibration import DepthExponent, inverse_depth_unit_baseline
-from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_matches
+from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_matches, to_gray
 from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, rotation_from_bearings, to_T, translation_given_rotation
 from vo.mono.movers import carry_mask, clean_mask, flow_disagreement
 from vo.mono.scale import keyframe_depth_correction, scale_from_depth
+from vo.mono.tracks import KeyframeTracks
 from vo.tracker import TrackerBase, TrackOutcome, _maybe
 
 MODELS = ("essential", "rotation_pnp", "pnp", "posenet", "constant_velocity", "refined")
@@ -98,6 +102,8 @@ class _Tracked:
     inliers: Matches
     T_cur_kf: np.ndarray
     triangulated: bool  # essential matrix (depth from the two views) vs PnP (depth from the keyframe)
+    flow: np.ndarray | None = None  # dense flow keyframe -> this frame, and where it is valid (for the tracks)
+    valid: np.ndarray | None = None
 
 
 class FlowTracker(TrackerBase):
@@ -113,13 +119,23 @@ class FlowTracker(TrackerBase):
         self.calibration = DepthExponent(self.mono.calibration)
         self.kf_exponent = 1.0  # the depth exponent the current keyframe's depth was linearised with
         self._next_exponent = 1.0
+        # points followed over keyframes for the final bundle adjustment (vo.mono.bundle)
+        self.tracks = KeyframeTracks(self.mono.bundle.tracks) if self.mono.bundle.enabled else None
 
     # --- keyframes ------------------------------------------------------------------------------
 
-    def set_keyframe(self, image, depth, K, median_depth, exclude_mask=None, T_newkf_prev=None, aligner=None, prev_mask=None) -> None:
+    def set_keyframe(self, image, depth, K, median_depth, exclude_mask=None, T_newkf_prev=None, aligner=None, prev_mask=None,
+                     kf_id=None) -> None:
         """Track against a new keyframe (``image`` with its DepthNet ``depth``) from now on (the
         flow chain restarts at it). ``prev_mask`` is accepted for ``Tracker``'s interface; movers
-        are judged in keyframe pixels here. A new keyframe ends a tracking loss."""
+        are judged in keyframe pixels here. A new keyframe ends a tracking loss. ``kf_id``: its
+        pose-graph id; given, the keyframe joins ``tracks`` (carried from the previous keyframe
+        by the flow that tracked ``image``, when it was tracked geometrically)."""
+        if kf_id is not None and self.tracks is not None:
+            g = next((g for g in self._geometry if g.image is image), None)
+            prev_exclude = self._exclude() if self.kf_depth is not None else None
+            self.tracks.add_keyframe(int(kf_id), to_gray(image), depth, exclude_mask,
+                                     None if g is None else g.flow, None if g is None else g.valid, prev_exclude)
         if aligner is None and self.mono.refine:
             aligner = make_aligner(self.cfg.align)
             aligner.set_keyframe(image, depth, K, exclude_mask)
@@ -290,7 +306,7 @@ class FlowTracker(TrackerBase):
             inl = m.subset(choice.est.inliers)
             if choice.model == "essential":
                 self._measure_exponent(inl, choice.T_cur_kf)
-            self._geometry = [*self._geometry[-1:], _Tracked(image, inl, choice.T_cur_kf, choice.model == "essential")]
+            self._geometry = [*self._geometry[-1:], _Tracked(image, inl, choice.T_cur_kf, choice.model == "essential", flow, valid)]
             T_kf_cur = invert_se3(choice.T_cur_kf)
             out = FlowTrackOutcome(
                 T_kf_cur, "ok", choice.model, self._result(T_kf_cur, choice.est, valid_ratio, len(m)), 1,

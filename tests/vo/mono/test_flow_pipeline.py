@@ -84,3 +84,14 @@ def test_a_frame_without_geometry_makes_a_rescue_keyframe_and_counts_once(run, t
     assert [r["frame"] for r in per] == list(range(1, 16))  # the re-tracked frame recorded once
     assert per[7]["model"] == "posenet"
     assert m["posenet_fallbacks"] == m["mono"]["models"]["posenet"] >= 1
+
+
+def test_flow_mode_bundle_adjusts_the_keyframes(run):
+    """The keyframes' tracks reach the final bundle adjustment and its outcome is recorded (with a
+    random checkpoint it may find nothing to adjust; the record says which)."""
+    result, out = run
+    ba = result.metrics["mono"]["bundle_adjustment"]
+    assert set(ba) >= {"applied", "reason", "landmarks", "observations", "outliers", "rms_px_before", "rms_px_after", "seconds"}
+    assert ba["reason"] == "ok" if ba["applied"] else ba["reason"] in ("too_few_landmarks", "too_few_keyframes", "no_improvement")
+    assert "bundle_adjustment" in result.metrics["timings_ms"]
+    assert result.metrics["keyframes"] >= 2  # a keyframe at least every keyframes.max_frames (FLOW_DEFAULTS: 10) of 16 frames
