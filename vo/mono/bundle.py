@@ -157,6 +157,7 @@ def bundle_adjust(
             g.add(gtsam.GenericProjectionFactorCal3_S2(uv.reshape(2, 1), px_noise, xk(k), lk(i), cal, False, False))
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(cfg.max_iterations)
+        params.setRelativeErrorTol(cfg.relative_error_tol)
         return gtsam.LevenbergMarquardtOptimizer(g, start, params).optimize()
 
     def values_of(v_poses, v_points, o_lm) -> gtsam.Values:

@@ -149,17 +149,29 @@ class FlowMaskConfig:
 class TrackConfig:
     """Points followed from keyframe to keyframe (``vo.mono.tracks``) for bundle adjustment."""
 
-    # Each keyframe spawns tracks on this grid (one per cell: carried ones keep theirs). Tuning
-    # slices (7-Scenes 0-199, KITTI 07 0-79) at 8 / 5 / 4 / 3 px: 4.51 / 4.05 / 4.10 / 4.03 cm and
-    # 0.169 / 0.123 / 0.126 / 0.148 m (3 px: 5600 landmarks, 6.5 s on KITTI).
-    grid_step_px: int = 5
+    # Each keyframe spawns tracks on a grid (one per cell: carried ones keep theirs), of step
+    # round(sqrt(H * W / points_per_keyframe)) px, or grid_step_px when > 0. Tuning slices
+    # (7-Scenes 0-199 at 160x128, KITTI 07 0-79 at 320x96) with steps 8 / 5 / 4 / 3 px: 4.51 / 4.05
+    # / 4.10 / 4.03 cm and 0.169 / 0.123 / 0.126 / 0.148 m (3 px: 5600 landmarks, 6.5 s on KITTI);
+    # 1200 points give 4 px and 5 px there, and 8 px at 320x256 (at 5 px there the adjustment of
+    # 150 frames took 12 s, longer than the tracking).
+    points_per_keyframe: int = 1200
+    grid_step_px: int = 0
     border_px: int = 4
     klt_window_px: int = 9  # re-tracked from the old keyframe's image by KLT, started at the flow's position
     klt_max_shift_px: float = 2.0  # KLT moved it farther from the flow's position: the track ends
 
     def __post_init__(self):
-        if self.grid_step_px < 1 or self.border_px < 0 or self.klt_window_px < 3 or self.klt_max_shift_px <= 0:
-            raise ValueError("TrackConfig: need grid_step_px >= 1, border_px >= 0, klt_window_px >= 3, klt_max_shift_px > 0")
+        if self.grid_step_px < 0 or self.points_per_keyframe < 1 or self.border_px < 0:
+            raise ValueError("TrackConfig: need grid_step_px >= 0 (0: from points_per_keyframe), points_per_keyframe >= 1, border_px >= 0")
+        if self.klt_window_px < 3 or self.klt_max_shift_px <= 0:
+            raise ValueError("TrackConfig: need klt_window_px >= 3 and klt_max_shift_px > 0")
+
+    def step_for(self, height: int, width: int) -> int:
+        """The grid step (px) at this image size."""
+        if self.grid_step_px > 0:
+            return int(self.grid_step_px)
+        return max(1, int(round((height * width / self.points_per_keyframe) ** 0.5)))
 
 
 @dataclass
@@ -184,6 +196,10 @@ class BundleConfig:
     # an edge shorter than this x the median edge length gets the sigmas of one this long
     min_length_ratio: float = 0.1
     max_iterations: int = 30
+    # Levenberg-Marquardt stops when an iteration lowers the error by less than this share. 1e-5
+    # (GTSAM's default): 8.8 s for 2700 landmarks (7-Scenes 0-149 at 320x256), the last stage
+    # still at 30 iterations; 1e-3: 3.4 s, its error 2 % higher.
+    relative_error_tol: float = 1e-3
     # observations reprojecting worse are dropped: after the structure-only stage (poses still the
     # pose graph's), and after the first joint solve
     structure_outlier_px: float = 10.0
@@ -196,8 +212,8 @@ class BundleConfig:
             raise ValueError("BundleConfig: need min_observations >= 2 and pixel_sigma, huber_k, outlier_px, structure_outlier_px > 0")
         if min(self.length_sigma_ratio, self.direction_sigma_ratio, self.rotation_sigma_deg, self.min_length_ratio) <= 0:
             raise ValueError("BundleConfig: the prior's sigmas and min_length_ratio must be > 0")
-        if self.max_iterations < 1 or self.max_landmarks < 1 or not 0 <= self.min_inlier_share <= 1:
-            raise ValueError("BundleConfig: need max_iterations >= 1, max_landmarks >= 1, min_inlier_share in [0, 1]")
+        if self.max_iterations < 1 or self.max_landmarks < 1 or not 0 <= self.min_inlier_share <= 1 or self.relative_error_tol <= 0:
+            raise ValueError("BundleConfig: need max_iterations >= 1, max_landmarks >= 1, min_inlier_share in [0, 1], relative_error_tol > 0")
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """``KeyframeTracks``: points followed from keyframe to keyframe, for bundle adjustment.
 
-Each keyframe spawns tracks on a grid of its pixels that have (calibrated) DepthNet depth and are
+Each keyframe spawns tracks on a grid of its pixels (``TrackConfig.step_for``) that have (calibrated) DepthNet depth and are
 not movers; a track's first keyframe is its anchor, and the anchor's depth there initialises the
 landmark (``vo.mono.bundle``). When the next keyframe is made, every active track is carried into
 it by the dense flow the tracker computed between the two (bilinear at the track's sub-pixel
@@ -118,7 +118,7 @@ class KeyframeTracks:
     def _spawn(self, kf_id, depth, exclude, carried_uv) -> tuple[np.ndarray, np.ndarray]:
         d = np.asarray(depth, np.float64)
         h, w = d.shape
-        s, b = self.cfg.grid_step_px, self.cfg.border_px
+        s, b = self.cfg.step_for(h, w), self.cfg.border_px
         vv, uu = np.meshgrid(np.arange(b, h - b, s), np.arange(b, w - b, s), indexing="ij")
         vv, uu = vv.ravel(), uu.ravel()
         dz = d[vv, uu]

@@ -81,6 +81,16 @@ def test_invalid_flow_and_movers_end_tracks(pair):
     assert np.all(t.obs_track[t.obs_kf == 2] >= len(t.anchor_kf) - np.sum(t.anchor_kf == 2))
 
 
+def test_grid_step_from_the_image_size():
+    """About points_per_keyframe grid points at any size (the tuned steps: 4 px at 160x128, 5 px at
+    320x96, 8 px at 320x256), unless grid_step_px is given."""
+    c = TrackConfig()
+    assert (c.step_for(128, 160), c.step_for(96, 320), c.step_for(256, 320)) == (4, 5, 8)
+    assert TrackConfig(grid_step_px=3).step_for(256, 320) == 3
+
+
 def test_config_refuses_bad_values():
     with pytest.raises(ValueError, match="grid_step_px"):
-        TrackConfig(grid_step_px=0)
+        TrackConfig(grid_step_px=-1)
+    with pytest.raises(ValueError, match="points_per_keyframe"):
+        TrackConfig(points_per_keyframe=0)
