@@ -123,6 +123,23 @@ def test_sim3_scales_place_the_landmarks(problem):
         np.testing.assert_allclose(res.T_world_kf[k], ref.T_world_kf[k], atol=1e-6)
 
 
+def test_a_turning_camera_that_stands_still():
+    """Pure rotation (edges of ~1 mm): rotations off by ~0.3 deg are corrected, translations stay
+    near the edges' (tiny) lengths rather than blowing up."""
+    T_true = [np.eye(4)]
+    for _ in range(6):
+        T_true.append(T_true[-1] @ se3_deg((0.3, 2.0, 0.1), (0, 0, 0)))
+    rng = np.random.default_rng(0)
+    table = _observe(T_true, rng)
+    noisy = [T_true[0]] + [T @ se3_deg(rng.normal(size=3) * 0.3, (0.001, 0, 0)) for T in T_true[1:]]
+    res = bundle_adjust(table, dict(enumerate(noisy)), None, K, BundleConfig())
+    assert res.applied
+    for k, T in enumerate(T_true):
+        e = np.linalg.inv(res.T_world_kf[k]) @ T
+        assert np.degrees(np.arccos(np.clip((np.trace(e[:3, :3]) - 1) / 2, -1, 1))) < 0.06
+        assert np.linalg.norm(e[:3, 3]) < 0.002
+
+
 def test_nothing_to_adjust_leaves_the_poses():
     T = dict(enumerate(_truth(5)))
     empty = TrackTable(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0))
