@@ -293,8 +293,9 @@ FLOW_DEFAULTS: dict[str, Any] = {
     "edges.covisibility_keyframes": 0,
     # A keyframe at least every 10 frames: more keyframes for the final bundle adjustment
     # (``MonoConfig.bundle``) to tie together. Tuning slices (7-Scenes 0-199, KITTI 07 0-79, adapted
-    # models) with bundle adjustment at 60 / 20 / 15 / 10: 4.05 / 3.41 / 3.41 / 2.70 cm and
-    # 0.123 / 0.123 / 0.123 / 0.138 m; without it, 10 frames gave 5.99 cm and 0.322 m.
+    # models) with bundle adjustment (an earlier one-stage version, 5 px grid) at 60 / 20 / 15 / 10:
+    # 4.05 / 3.41 / 3.41 / 2.70 cm and 0.123 / 0.123 / 0.123 / 0.138 m; without it, 10 frames gave
+    # 5.99 cm and 0.322 m. The final version at 10: 3.14 cm and 0.138 m.
     "keyframes.max_frames": 10,
 }
 NETWORK_DESCRIPTOR_DEFAULTS: dict[str, Any] = {

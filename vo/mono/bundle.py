@@ -123,8 +123,13 @@ def bundle_adjust(
     _, z0 = _reprojection(T_obs, X0[o_lm], K, o_uv)
     front = z0 > 0  # an observation behind its camera (wrong initial depth) is left out
     o_lm, o_kf, o_uv = o_lm[front], o_kf[front], o_uv[front]
-    if len(np.unique(o_lm)) < 20:
-        return unchanged("too_few_landmarks", landmarks=int(len(np.unique(o_lm))), observations=int(len(o_lm)))
+
+    def too_few(o_lm, **kw) -> BundleResult | None:
+        n = len(np.unique(o_lm))
+        return unchanged("too_few_landmarks", landmarks=int(n), observations=int(len(o_lm)), **kw) if n < 20 else None
+
+    if (r := too_few(o_lm)) is not None:
+        return r
 
     cal = gtsam.Cal3_S2(K[0, 0], K[1, 1], 0.0, K[0, 2], K[1, 2])
     px_noise = gtsam.noiseModel.Robust.Create(
@@ -185,16 +190,16 @@ def bundle_adjust(
         inl = inliers(err1, z1, o_lm, cfg.structure_outlier_px)
         o_lm, o_kf, o_uv, err1 = o_lm[inl], o_kf[inl], o_uv[inl], err1[inl]
         outliers = int((~inl).sum())
-        if len(np.unique(o_lm)) < 20:
-            return unchanged("too_few_landmarks", landmarks=int(len(np.unique(o_lm))), observations=int(len(o_lm)), outliers=outliers)
+        if (r := too_few(o_lm, outliers=outliers)) is not None:
+            return r
         # 2. poses and landmarks together, from there; 3. again without what still reprojects badly
         v2 = solve(o_lm, o_kf, o_uv, values_of(lambda k: v1.atPose3(xk(k)), lambda i: v1.atPoint3(lk(i)), o_lm), False)
         _, err2, z2 = residuals(v2, o_lm, o_kf, o_uv)
         inl = inliers(err2, z2, o_lm, cfg.outlier_px)
         outliers += int((~inl).sum())
         o_lm, o_kf, o_uv, err1 = o_lm[inl], o_kf[inl], o_uv[inl], err1[inl]
-        if len(np.unique(o_lm)) < 20:
-            return unchanged("too_few_landmarks", landmarks=int(len(np.unique(o_lm))), observations=int(len(o_lm)), outliers=outliers)
+        if (r := too_few(o_lm, outliers=outliers)) is not None:
+            return r
         v3 = solve(o_lm, o_kf, o_uv, values_of(lambda k: v2.atPose3(xk(k)), lambda i: v2.atPoint3(lk(i)), o_lm), False)
         T3, err3, z3 = residuals(v3, o_lm, o_kf, o_uv)
     except RuntimeError as exc:  # an indeterminant system (a keyframe nothing constrains, ...)

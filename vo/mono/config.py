@@ -22,13 +22,19 @@ class FlowConfig:
     min_matches: int = 60  # fewer valid matches: the flow branch fails (fallbacks take over)
     # KLT (cv2.calcOpticalFlowPyrLK) from the keyframe image, started at the chained DIS position:
     # sub-pixel matches without the chain's drift (rendered test views: median error 0.46 -> 0.07 px
-    # after 3 chained steps). A match KLT moves farther than klt_max_shift_px is dropped.
+    # after 3 chained steps). A match KLT moves farther than klt_max_shift_px is dropped (0: none).
+    # That check never ran until this round: OpenCV writes its result into the array of starting
+    # positions, so the shift was measured against the result itself. Made to run at 2 px, it
+    # measured worse on the tuning slices (7-Scenes 0-199 3.14 -> 4.57 cm, KITTI 07 0-79 0.138 ->
+    # 0.275 m, adapted models, with bundle adjustment), so it stays off, as it in effect always was.
     klt_refine: bool = True
     klt_window_px: int = 9
     klt_levels: int = 0  # the DIS start is within a pixel or two: no pyramid needed
-    klt_max_shift_px: float = 2.0
+    klt_max_shift_px: float = 0.0
 
     def __post_init__(self):
+        if self.klt_max_shift_px < 0:
+            raise ValueError(f"FlowConfig.klt_max_shift_px must be >= 0 (0: no check), got {self.klt_max_shift_px!r}")
         if self.preset not in ("ultrafast", "fast", "medium"):
             raise ValueError(f"FlowConfig.preset must be ultrafast, fast or medium, got {self.preset!r}")
         if self.fb_threshold_px <= 0 or self.grid_step_px < 1 or self.max_matches < 8 or self.min_matches < 8:
@@ -151,7 +157,8 @@ class TrackConfig:
 
     # Each keyframe spawns tracks on a grid (one per cell: carried ones keep theirs), of step
     # round(sqrt(H * W / points_per_keyframe)) px, or grid_step_px when > 0. Tuning slices
-    # (7-Scenes 0-199 at 160x128, KITTI 07 0-79 at 320x96) with steps 8 / 5 / 4 / 3 px: 4.51 / 4.05
+    # (7-Scenes 0-199 at 160x128, KITTI 07 0-79 at 320x96; an earlier one-stage version of the
+    # adjustment, keyframes every 60 frames) with steps 8 / 5 / 4 / 3 px: 4.51 / 4.05
     # / 4.10 / 4.03 cm and 0.169 / 0.123 / 0.126 / 0.148 m (3 px: 5600 landmarks, 6.5 s on KITTI);
     # 1200 points give 4 px and 5 px there, and 8 px at 320x256 (at 5 px there the adjustment of
     # 150 frames took 12 s, longer than the tracking).

@@ -171,22 +171,38 @@ def sample_matches(
     return Matches(pts_kf, pts_kf + f, d[idx])
 
 
-def refine_klt(kf_gray: np.ndarray, cur_gray: np.ndarray, m: Matches, cfg: FlowConfig) -> Matches:
-    """KLT from the keyframe image, started at the flow's positions; failures and matches KLT
-    moved farther than ``klt_max_shift_px`` are dropped."""
-    if len(m) == 0:
-        return m
-    p0 = np.ascontiguousarray(m.pts_kf, np.float32)
-    p1 = np.ascontiguousarray(m.pts_cur, np.float32).copy()
-    w = int(cfg.klt_window_px)
+def klt_from_guess(
+    gray_a: np.ndarray, gray_b: np.ndarray, pts_a: np.ndarray, guess_b: np.ndarray,
+    window_px: int, levels: int, max_shift_px: float, border_px: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(positions in b, ok): KLT of ``pts_a`` (N, 2) from image a to b, started at ``guess_b``; not
+    ok where KLT failed, moved a point farther than ``max_shift_px`` from its guess (0: no such
+    check), or left the image (``border_px`` from its edge). OpenCV writes its result into the
+    array of starting positions: the guess is passed as a copy so the shift is measured."""
+    p0 = np.ascontiguousarray(pts_a, np.float32)
+    p1 = np.ascontiguousarray(guess_b, np.float32).copy()
+    if len(p0) == 0:
+        return p1.astype(np.float64), np.zeros(0, bool)
+    w = int(window_px)
     p1r, st, _ = cv2.calcOpticalFlowPyrLK(
-        kf_gray, cur_gray, p0, p1, winSize=(w, w), maxLevel=int(cfg.klt_levels),
+        gray_a, gray_b, p0, p1.copy(), winSize=(w, w), maxLevel=int(levels),
         flags=cv2.OPTFLOW_USE_INITIAL_FLOW, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 10, 0.01),
     )
-    h, wd = cur_gray.shape
+    h, wd = gray_b.shape
+    b = float(border_px)
     ok = (st.ravel() > 0) & np.all(np.isfinite(p1r), 1)
-    ok &= np.linalg.norm(p1r - p1, axis=1) <= cfg.klt_max_shift_px
-    ok &= (p1r[:, 0] >= 0) & (p1r[:, 0] <= wd - 1) & (p1r[:, 1] >= 0) & (p1r[:, 1] <= h - 1)
+    if max_shift_px > 0:
+        ok &= np.linalg.norm(p1r - p1, axis=1) <= max_shift_px
+    ok &= (p1r[:, 0] >= b) & (p1r[:, 0] <= wd - 1 - b) & (p1r[:, 1] >= b) & (p1r[:, 1] <= h - 1 - b)
+    return p1r.astype(np.float64), ok
+
+
+def refine_klt(kf_gray: np.ndarray, cur_gray: np.ndarray, m: Matches, cfg: FlowConfig) -> Matches:
+    """KLT from the keyframe image, started at the flow's positions; failures (and, with
+    ``klt_max_shift_px`` > 0, matches KLT moved farther than that) are dropped."""
+    if len(m) == 0:
+        return m
+    p1r, ok = klt_from_guess(kf_gray, cur_gray, m.pts_kf, m.pts_cur, cfg.klt_window_px, cfg.klt_levels, cfg.klt_max_shift_px)
     out = m.subset(ok)
-    out.pts_cur = p1r[ok].astype(np.float64)
+    out.pts_cur = p1r[ok]
     return out

@@ -44,7 +44,7 @@ from vo.config import VOConfig
 from vo.edges import sigma_information
 from vo.mono.config import MonoConfig
 from vo.mono.depth_calibration import DepthExponent, inverse_depth_unit_baseline
-from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_matches, to_gray
+from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_matches
 from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, rotation_from_bearings, to_T, translation_given_rotation
 from vo.mono.movers import carry_mask, clean_mask, flow_disagreement
 from vo.mono.scale import keyframe_depth_correction, scale_from_depth
@@ -131,11 +131,11 @@ class FlowTracker(TrackerBase):
         are judged in keyframe pixels here. A new keyframe ends a tracking loss. ``kf_id``: its
         pose-graph id; given, the keyframe joins ``tracks`` (carried from the previous keyframe
         by the flow that tracked ``image``, when it was tracked geometrically)."""
+        link = None  # (flow old keyframe -> image, valid, old keyframe's movers), read before the state resets
         if kf_id is not None and self.tracks is not None:
             g = next((g for g in self._geometry if g.image is image), None)
-            prev_exclude = self._exclude() if self.kf_depth is not None else None
-            self.tracks.add_keyframe(int(kf_id), to_gray(image), depth, exclude_mask,
-                                     None if g is None else g.flow, None if g is None else g.valid, prev_exclude)
+            if g is not None:
+                link = (g.flow, g.valid, self._exclude())
         if aligner is None and self.mono.refine:
             aligner = make_aligner(self.cfg.align)
             aligner.set_keyframe(image, depth, K, exclude_mask)
@@ -154,6 +154,9 @@ class FlowTracker(TrackerBase):
         self.consecutive_lost = 0
         self._geometry = []
         self.chain.reset(image)
+        if kf_id is not None and self.tracks is not None:
+            flow, valid, prev_exclude = link if link is not None else (None, None, None)
+            self.tracks.add_keyframe(int(kf_id), self.chain.kf_gray, self.kf_depth, self.kf_exclude, flow, valid, prev_exclude)
 
     def keyframe_depth(self, image, depth) -> tuple[np.ndarray, float]:
         """(the depth the next keyframe ``image`` keeps, a factor for the length of the edge to it).

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from vo.mono.config import TrackConfig
+from vo.mono.correspondences import klt_from_guess
 
 
 @dataclass
@@ -52,8 +53,7 @@ class KeyframeTracks:
         self._anchor_kf: list[np.ndarray] = []
         self._anchor_depth: list[np.ndarray] = []
         self._next_id = 0
-        self.kf_id: int | None = None  # the keyframe the active tracks were last seen in
-        self.kf_gray: np.ndarray | None = None
+        self.kf_gray: np.ndarray | None = None  # the keyframe the active tracks were last seen in
         self.active_ids = np.zeros(0, np.int64)
         self.active_uv = np.zeros((0, 2), np.float32)
 
@@ -89,7 +89,7 @@ class KeyframeTracks:
         new_ids, new_uv = self._spawn(kf_id, depth, exclude, uv)
         self.active_ids = np.concatenate([ids, new_ids])
         self.active_uv = np.concatenate([uv, new_uv]).astype(np.float32)
-        self.kf_id, self.kf_gray = kf_id, gray
+        self.kf_gray = gray
 
     def _carry(self, gray, flow, valid, exclude_prev) -> tuple[np.ndarray, np.ndarray]:
         h, w = gray.shape
@@ -101,19 +101,9 @@ class KeyframeTracks:
         ok = np.ones(len(q), bool) if valid is None else np.asarray(valid, bool)[vi, ui]
         if exclude_prev is not None:
             ok &= ~np.asarray(exclude_prev, bool)[vi, ui]
-        p0 = np.ascontiguousarray(q[ok], np.float32)
-        p1 = np.ascontiguousarray(q[ok] + f[ok], np.float32)
-        if len(p0) == 0:
-            return np.zeros(0, np.int64), np.zeros((0, 2), np.float32)
         c = self.cfg
-        p1r, st, _ = cv2.calcOpticalFlowPyrLK(
-            self.kf_gray, gray, p0, p1.copy(), winSize=(c.klt_window_px, c.klt_window_px), maxLevel=0,
-            flags=cv2.OPTFLOW_USE_INITIAL_FLOW, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 10, 0.01),
-        )
-        b = c.border_px
-        good = (st.ravel() > 0) & np.all(np.isfinite(p1r), 1) & (np.linalg.norm(p1r - p1, axis=1) <= c.klt_max_shift_px)
-        good &= (p1r[:, 0] >= b) & (p1r[:, 0] <= w - 1 - b) & (p1r[:, 1] >= b) & (p1r[:, 1] <= h - 1 - b)
-        return self.active_ids[ok][good], p1r[good].astype(np.float32)
+        p1, good = klt_from_guess(self.kf_gray, gray, q[ok], q[ok] + f[ok], c.klt_window_px, 0, c.klt_max_shift_px, c.border_px)
+        return self.active_ids[ok][good], p1[good].astype(np.float32)
 
     def _spawn(self, kf_id, depth, exclude, carried_uv) -> tuple[np.ndarray, np.ndarray]:
         d = np.asarray(depth, np.float64)
@@ -126,12 +116,12 @@ class KeyframeTracks:
         if exclude is not None:
             ok &= ~np.asarray(exclude, bool)[vv, uu]
         if len(carried_uv):  # one point per grid cell: a carried track's cell spawns nothing
-            gw = (w - 1) // s + 1
-            occupied = np.zeros(((h - 1) // s + 1) * gw, bool)
-            cu = np.clip((carried_uv[:, 0] // s).astype(np.int64), 0, gw - 1)
-            cv_ = np.clip((carried_uv[:, 1] // s).astype(np.int64), 0, len(occupied) // gw - 1)
-            occupied[cv_ * gw + cu] = True
-            ok &= ~occupied[(vv // s) * gw + uu // s]
+            gh, gw = (h - 1) // s + 1, (w - 1) // s + 1
+            occupied = np.zeros((gh, gw), bool)
+            cols = np.clip((carried_uv[:, 0] // s).astype(np.int64), 0, gw - 1)
+            rows = np.clip((carried_uv[:, 1] // s).astype(np.int64), 0, gh - 1)
+            occupied[rows, cols] = True
+            ok &= ~occupied[vv // s, uu // s]
         uv = np.stack([uu[ok], vv[ok]], 1).astype(np.float32)
         ids = np.arange(self._next_id, self._next_id + len(uv), dtype=np.int64)
         self._next_id += len(uv)

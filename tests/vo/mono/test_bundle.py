@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from se3_helpers import se3_deg
 
-from vo.mono.bundle import bundle_adjust, spread_corrections
+from vo.mono.bundle import _landmarks, bundle_adjust, spread_corrections
 from vo.mono.config import BundleConfig
 from vo.mono.tracks import TrackTable
 
@@ -117,6 +117,11 @@ def test_sim3_scales_place_the_landmarks(problem):
     anchor depths into the world, and the result is the same."""
     T_true, table, T_noisy = problem
     t4 = TrackTable(table.obs_track, table.obs_kf, table.obs_uv, table.anchor_kf, table.anchor_depth * 4.0)
+    poses, scales = dict(enumerate(T_noisy)), {k: 0.25 for k in range(len(T_true))}
+    # the landmarks start where they start without the factor 4 (the solve alone could hide an ignored scale)
+    _, X4, _ = _landmarks(t4, set(poses), poses, scales, K, BundleConfig())
+    _, X1, _ = _landmarks(table, set(poses), poses, None, K, BundleConfig())
+    np.testing.assert_allclose(X4, X1, rtol=1e-12, atol=1e-12)
     res = bundle_adjust(t4, dict(enumerate(T_noisy)), {k: 0.25 for k in range(len(T_true))}, K, BundleConfig())
     ref = bundle_adjust(table, dict(enumerate(T_noisy)), None, K, BundleConfig())
     for k in range(len(T_true)):

@@ -1,9 +1,10 @@
 """Flow composition, the forward-backward check, grid matches."""
 
+import cv2
 import numpy as np
 
 from vo.mono.config import FlowConfig
-from vo.mono.correspondences import FlowChain, compose_flow, forward_backward_valid, refine_klt, sample_matches
+from vo.mono.correspondences import FlowChain, compose_flow, forward_backward_valid, klt_from_guess, refine_klt, sample_matches
 
 
 def _const(h, w, du, dv):
@@ -70,3 +71,18 @@ def test_grid_matches_skip_excluded_and_depthless():
     assert not ((m.pts_kf[:, 1] >= 30) & (m.pts_kf[:, 0] >= 50)).any()
     assert np.allclose(m.pts_cur - m.pts_kf, [1.0, 0.0])
     assert len(sample_matches(flow, valid, depth, FlowConfig(grid_step_px=1, max_matches=500))) == 500
+
+
+def test_klt_shift_check_measures_against_the_guess():
+    """OpenCV writes KLT's result into the array of starting positions; the shift check must be
+    measured against the guess, not against that overwritten array."""
+    rng = np.random.default_rng(0)
+    a = cv2.GaussianBlur(rng.uniform(0, 255, (64, 96)).astype(np.float32), (0, 0), 1.5).astype(np.uint8)
+    b = np.roll(a, 2, axis=1)  # the true motion: 2 px to the right
+    pts = np.array([[40.0, 30.0], [50.0, 25.0], [30.0, 40.0]])
+    guess = pts + [0.8, 0.0]  # KLT has to move each point ~1.2 px from its guess
+    p, ok = klt_from_guess(a, b, pts, guess, 9, 0, 0.5)
+    assert not ok.any()  # moved farther than 0.5 px from the guess: dropped
+    p, ok = klt_from_guess(a, b, pts, guess, 9, 0, 0.0)  # 0: no shift check
+    assert ok.all()
+    np.testing.assert_allclose(p, pts + [2.0, 0.0], atol=0.05)
