@@ -14,6 +14,14 @@ iteration, so only a few hundred iterations fitted in an hour):
     python benches/train_default_model.py --work W --threads 1 --iterations 100            # batch 4, lr 1e-4
     python benches/train_default_model.py --work W --threads 1 --run default_b --minutes 25 \\
         --batch-size 2 --lr 2e-4 --init W/default/last.ckpt --install                      # batch 2, lr 2e-4
+A third stage was tried (not shipped): from the shipped weights, references two frames away and
+every second 7-Scenes frame (~4 px of parallax at 160x128 where one frame gives ~1 px), one job at a
+time on a 2-core AMD EPYC VM (~3 s per iteration):
+    python benches/train_default_model.py --work W --run default_c --minutes 50 --seed 1 \\
+        --frame-skip 2 --stride-7scenes 2 --init depth/weights/scvo_default.ckpt
+After 500 iterations (24 min) 7-Scenes 400-499 AbsRel was 0.3715 (shipped: 0.3776), the loss had
+fallen 6 % and the smoothness term sat at ~1e-6 (flat depth, as before), so it was stopped: V1
+without a teacher or an ImageNet encoder did not leave flat depth in this run.
 On a GPU the same recipe trains far longer and bigger, e.g.
     .venv/bin/python benches/train_default_model.py --work runs/default --device cuda --size 320x256 \\
         --iterations 100000 --synth 40 --frames 300 --install
@@ -70,7 +78,8 @@ def train_config(args, synth: list[Path]):
     from training.config import resolve_config
 
     sequences = [str(p) for p in synth] + [
-        {"path": str(SHARED / "7scenes_redkitchen_0-499"), "options": {"end": 400}},  # 400-499 held out
+        # 400-499 held out; a stride > 1 gives the slow hand-held camera the parallax the others have
+        {"path": str(SHARED / "7scenes_redkitchen_0-499"), "options": {"end": 400, "stride": args.stride_7scenes}},
         str(SHARED / "kitti07_0-159"),
         {"path": str(SHARED / "davis_lady_running" / "lady-running.mp4"), "options": {"fov_deg": 60.0}},
     ]
@@ -84,6 +93,7 @@ def train_config(args, synth: list[Path]):
         "data.accept_guessed_intrinsics": True,  # DAVIS states no K: its 60 deg guess is accepted knowingly
         "data.load_masks": False,
         "data.cache_dir": str(args.work / "cache"),
+        "data.frame_skip": args.frame_skip,
         "optim.iterations": args.iterations,
         "optim.batch_size": args.batch_size,
         "optim.lr": args.lr,
@@ -109,6 +119,8 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=None, help="training-time budget (default: none)")
     ap.add_argument("--batch-size", type=int, default=4)
     ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--frame-skip", type=int, default=1, help="references t-k and t+k for every sequence (default 1)")
+    ap.add_argument("--stride-7scenes", type=int, default=1, help="every n-th 7-Scenes frame (default 1; ~1 px per frame at 160x128)")
     ap.add_argument("--init", type=Path, default=None, help="start from this checkpoint's weights (a second stage)")
     ap.add_argument("--run", default="default", help="run folder name inside --work (default 'default')")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
