@@ -178,9 +178,9 @@ def klt_from_guess(
     """(positions in b, ok): KLT of ``pts_a`` (N, 2) from image a to b, started at ``guess_b``; not
     ok where KLT failed, moved a point farther than ``max_shift_px`` from its guess (0: no such
     check), or left the image (``border_px`` from its edge). OpenCV writes its result into the
-    array of starting positions: the guess is passed as a copy so the shift is measured."""
+    array of starting positions: it is given a copy of the guess, so the shift is measured."""
     p0 = np.ascontiguousarray(pts_a, np.float32)
-    p1 = np.ascontiguousarray(guess_b, np.float32).copy()
+    p1 = np.ascontiguousarray(guess_b, np.float32)  # not modified: OpenCV gets a copy
     if len(p0) == 0:
         return p1.astype(np.float64), np.zeros(0, bool)
     w = int(window_px)
