@@ -2,7 +2,8 @@
 
 Prints, for the direct aligner and Open3D's RGB-D odometry:
 - ms per frame pair at 320x256 and 640x480 (real 7-Scenes frames, registered sensor depth);
-- the numpy residual kernel against a torch port of it (same maths) at those point counts;
+- the compiled (numba) aligner against its numpy reference, and the residual kernel in numpy, numba
+  and a torch port of it (same maths) at those point counts;
 - ATE (SE(3) Umeyama, 0.02 s association) of chaining frame to frame over the first N frames at
   320x256, each frame aligned to the previous one from an identity or constant-velocity guess.
 
@@ -15,6 +16,7 @@ the load average.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as tests/conftest.py: no OpenMP spinning on a shared machine
@@ -67,8 +69,9 @@ def _summary(ts: list[Timing]) -> str:
 def bench_speed(data: Path, size, repeat: int) -> None:
     seq = open_sequence(data, size=size)
     cfg, ocfg = AlignConfig(), Open3DOdometryConfig()
+    cfg_np = AlignConfig(backend="numpy")  # the numpy reference of the compiled inner loop
     pairs = [(i, i + 5) for i in (0, 100, 200, 300)]
-    t_ref, t_frame, t_align, t_o3d, its = [], [], [], [], []
+    t_ref, t_frame, t_align, t_align_np, t_o3d, its = [], [], [], [], [], []
     for i, j in pairs:
         fi, fj = seq[i], seq[j]
         ref = prepare_reference(fi.image, fi.depth, fi.K, cfg)
@@ -76,6 +79,7 @@ def bench_speed(data: Path, size, repeat: int) -> None:
         t_ref.append(_median_ms(lambda: prepare_reference(fi.image, fi.depth, fi.K, cfg), repeat))
         t_frame.append(_median_ms(lambda: prepare_frame(fj.image, fj.depth, fi.K, cfg), repeat))
         t_align.append(_median_ms(lambda: align_prepared(ref, fr, np.eye(4), cfg), repeat))
+        t_align_np.append(_median_ms(lambda: align_prepared(ref, fr, np.eye(4), cfg_np), repeat))
         its.append(align_prepared(ref, fr, np.eye(4), cfg).iterations)
         t_o3d.append(
             _median_ms(lambda: open3d_align(fi.image, fi.depth, fj.image, fj.depth, fi.K, np.eye(4), ocfg), repeat)
@@ -85,15 +89,17 @@ def bench_speed(data: Path, size, repeat: int) -> None:
     print(f"\n== speed at {w}x{h} (median of {repeat} runs x 4 real pairs 5 frames apart; best run) ==")
     print(f"direct: prepare_reference {_summary(t_ref)} once per keyframe; points per level {n_pts}")
     print(f"direct: prepare_frame     {_summary(t_frame)}")
-    print(f"direct: align_prepared    {_summary(t_align)} ({np.median(its):.0f} LM iterations)")
+    print(f"direct: align_prepared    {_summary(t_align)} ({np.median(its):.0f} LM iterations; backend {cfg.backend})")
+    print(f"direct: align_prepared    {_summary(t_align_np)} with backend numpy "
+          f"(ratio compiled / numpy {np.median(t_align) / np.median(t_align_np):.2f})")
     print(f"direct: per frame pair    {np.median(t_frame) + np.median(t_align):6.1f} ms (frame + align, medians)")
     print(f"open3d: rgbd_odometry     {_summary(t_o3d)} incl. information matrix")
     bench_kernel(ref, fr, cfg, repeat)
 
 
 def bench_kernel(ref, fr, cfg, repeat: int) -> None:
-    """One residual + Jacobian evaluation of the finest level: numpy (used) vs a faithful torch port,
-    checked to give the same numbers first."""
+    """One residual + Jacobian evaluation of the finest level: numpy (the reference), the compiled
+    kernel (the default backend) and a faithful torch port, checked to give the same numbers first."""
     import torch
 
     level, stack = ref.levels[0], fr.stacks[0]
@@ -113,7 +119,10 @@ def bench_kernel(ref, fr, cfg, repeat: int) -> None:
     }
     tl["dmin"] = -torch.nn.functional.max_pool2d(-tl["stack"][:, 1:2], 2, stride=1)  # per frame, not timed
     Tt = torch.from_numpy(T.astype(np.float32))
-    res = evaluate_residuals(level, stack, T, ab, cfg)
+    cfg_np, cfg_nb = dataclasses.replace(cfg, backend="numpy"), dataclasses.replace(cfg, backend="numba")
+    res = evaluate_residuals(level, stack, T, ab, cfg_np)
+    res_nb = evaluate_residuals(level, stack, T, ab, cfg_nb)
+    np.testing.assert_allclose(res_nb.r, res.r, rtol=1e-4, atol=3e-5, err_msg="numba residuals")
     th = _torch_residuals(tl, Tt, ab)
     q = level.points @ (level.K @ T[:3, :3]).T + level.K @ T[:3, 3]
     u, v = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
@@ -122,11 +131,13 @@ def bench_kernel(ref, fr, cfg, repeat: int) -> None:
     for name, a, b in zip(("r_photo", "J_photo", "r_geo", "J_geo"), (res.r_photo, res.J_photo, res.r_geo[clear], res.J_geo[m]),
                           (th[0], th[1], th[2][torch.from_numpy(clear)], th[3][torch.from_numpy(m)])):
         np.testing.assert_allclose(a, b.numpy(), rtol=1e-3, atol=2e-3, err_msg=name)  # grid_sample rounding
-    t_np = _median_ms(lambda: evaluate_residuals(level, stack, T, ab, cfg), 5 * repeat)
+    t_np = _median_ms(lambda: evaluate_residuals(level, stack, T, ab, cfg_np), 5 * repeat)
+    t_nb = _median_ms(lambda: evaluate_residuals(level, stack, T, ab, cfg_nb), 5 * repeat)
     t_th = _median_ms(lambda: _torch_residuals(tl, Tt, ab), 5 * repeat)
     print(
         f"kernel ({len(level.points)} points, residuals + Jacobians, same outputs): numpy {t_np:.3f} ms "
-        f"(best {t_np.best:.3f}), torch {t_th:.3f} ms (best {t_th.best:.3f}; {torch.get_num_threads()} threads)"
+        f"(best {t_np.best:.3f}), numba {t_nb:.3f} ms (best {t_nb.best:.3f}), "
+        f"torch {t_th:.3f} ms (best {t_th.best:.3f}; {torch.get_num_threads()} threads)"
     )
 
 

@@ -229,16 +229,16 @@ def test_nan_guess_and_empty_keyframe(pair, reference):
 
 
 def test_lambda_blow_up_is_a_failure_not_ok(pair, reference, monkeypatch):
-    """A cost no step can lower (here: every trial step is made to look worse) ends as no_descent."""
+    """A cost no step can lower (here: every trial step is made to look worse) ends as no_descent.
+    The numpy reference (the compiled loop is the same logic: tests/vo/test_align_kernels.py)."""
     _, cur = pair
-    cfg = direct.AlignConfig(lm_lambda_max=1e-2)
-    real_cost = direct._robust_terms
+    cfg = direct.AlignConfig(lm_lambda_max=1e-2, backend="numpy")
+    real_cost = direct._cost
 
-    def worse_after_first(res, sc, ab, c, n, weights=True):
-        cost, w = real_cost(res, sc, ab, c, n, weights)
-        return (cost if weights else cost + 1.0), w  # trial costs (weights=False) never improve
+    def worse(res, sc, ab, c, n):
+        return real_cost(res, sc, ab, c, n) + 1.0  # trial costs (_cost; accepted states use _system) never improve
 
-    monkeypatch.setattr(direct, "_robust_terms", worse_after_first)
+    monkeypatch.setattr(direct, "_cost", worse)
     init = _noisy(T_KF_CUR, 0, 0.02, 1.0)
     r = direct.align(reference, cur.image, cur.depth, K, init, cfg)
     assert not r.success and r.reason == "no_descent"

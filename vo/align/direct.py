@@ -20,11 +20,14 @@ moves with the warp), so its Jacobian is forward-compositional from the current 
 Both Jacobians are w.r.t. the same delta, so they are summed in one 8x8 normal equation.
 
 Speed. Semi-dense selection (DSO/LSD style): in each block of the image the pixel with the largest
-intensity gradient and a usable depth, a few thousand points per level. One iteration is a handful
-of vectorised numpy operations over those points plus one bilinear gather of a 4-channel current
-image (intensity, depth, depth gradients) with ``np.take``; benches/bench_align.py measures it
-against a torch port with the same outputs (numpy ~2x faster at these sizes: per-call overhead
-dominates with a few thousand points). Photometric and geometric rows are stacked, so the normal
+intensity gradient and a usable depth, a few thousand points per level. One iteration is one pass
+over those points with a bilinear gather of a 4-channel current image (intensity, depth, depth
+gradients). The default backend runs each level's whole Levenberg-Marquardt loop compiled
+(``vo/align/kernels.py``, numba: residuals, Jacobians, robust weights and the normal equations fused
+per point; the first use on a machine compiles, ~25 s, then numba's disk cache serves it); the
+numpy code below is the reference it is tested against (``AlignConfig.backend = "numpy"``: a handful
+of vectorised operations per iteration, whose per-call overhead dominated at these sizes;
+benches/bench_align.py times both). Photometric and geometric rows are stacked, so the normal
 equations are one (2N, 8) product and the robust weights and cost one pass; coarse levels stop at
 looser step tolerances (they only hand a basin to the next level). A frame aligned again with the
 same contents (second opinion, re-alignment, covisibility edges) reuses its prepared pyramid.
@@ -42,6 +45,7 @@ guess with success=False, never a NaN pose.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -114,6 +118,8 @@ class AlignConfig:
     # 1.0 -> 2.96 cm; 2.0 -> 2.96 cm; in-sample)
     coarse_step_tol_factor: float = 4.0
     information_scale: float = 1.0  # multiplies the Gauss-Newton information (pixels are correlated)
+    # inner loop: "numba" (compiled, fused: vo/align/kernels.py) or "numpy" (the reference; same maths)
+    backend: Literal["numba", "numpy"] = "numba"
     # tracking-loss detection
     min_valid_points: int = 150  # valid residual points at the finest level
     min_valid_ratio: float = 0.15  # of the selected points
@@ -151,6 +157,8 @@ class AlignConfig:
                 "AlignConfig: need 0 < coarse_points_factor <= 1 and coarse_step_tol_factor >= 1, got "
                 f"{self.coarse_points_factor}, {self.coarse_step_tol_factor}"
             )
+        if self.backend not in ("numba", "numpy"):
+            raise ValueError(f"AlignConfig.backend must be 'numba' or 'numpy', got {self.backend!r}")
         if self.min_level_points < 8:
             raise ValueError(f"AlignConfig.min_level_points must be >= 8 (8 unknowns), got {self.min_level_points}")
 
@@ -367,7 +375,75 @@ def evaluate_residuals(
     """Photometric and geometric residuals of a reference level against a current-frame stack.
 
     Public for tests and diagnostics (the information-matrix test differentiates it numerically).
+    ``cfg.backend`` picks the compiled kernel or the numpy reference (same outputs).
     """
+    if cfg.backend == "numba":
+        return _evaluate_residuals_numba(level, stack, T_cur_kf, brightness, cfg, exclude, with_jacobians)
+    return _evaluate_residuals_numpy(level, stack, T_cur_kf, brightness, cfg, exclude, with_jacobians)
+
+
+_KERNELS = None
+
+
+def _kernels():
+    """vo.align.kernels, imported at the first compiled alignment (numba takes ~0.3 s to import).
+    Says so when the kernels are not compiled yet (the first run on a machine: ~25 s on 2 cores)."""
+    global _KERNELS
+    if _KERNELS is None:
+        from vo.align import kernels
+
+        if not kernels.is_compiled():
+            logging.getLogger(__name__).warning(
+                "vo.align: compiling the direct aligner's kernels (first use on this machine only, "
+                "~25 s on 2 cores; cached in %s)", kernels.cache_dir()
+            )
+        _KERNELS = kernels
+    return _KERNELS
+
+
+_NO_EXCLUDE = np.zeros((0, 0), bool)
+_NO_JACOBIAN = np.zeros((8, 0), np.float32)
+
+
+def _residuals_view(m: np.ndarray, r: np.ndarray, J: np.ndarray | None, valid: np.ndarray, use_photo, use_geo) -> Residuals:
+    n = len(valid)
+    return Residuals(
+        valid,
+        m[:n],
+        r[:n],
+        J[:n] if (J is not None and use_photo) else None,
+        m[n:],
+        r[n:],
+        J[n:] if (J is not None and use_geo) else None,
+        m,
+        r,
+        J,
+    )
+
+
+def _evaluate_residuals_numba(level, stack, T_cur_kf, brightness, cfg, exclude, with_jacobians) -> Residuals:
+    K = level.K
+    R = np.ascontiguousarray(T_cur_kf[:3, :3], dtype=np.float64)
+    n = len(level.points)
+    use_photo = cfg.use_photometric
+    use_geo = cfg.use_geometric and stack.shape[2] > 1
+    valid = np.empty(n, bool)
+    m = np.empty(2 * n, bool)
+    r = np.empty(2 * n, np.float32)
+    JT = np.empty((8, 2 * n), np.float32) if with_jacobians else _NO_JACOBIAN  # the kernels' layout
+    _kernels().residuals_kernel(
+        level.points, level.intensity, level.J_photo, level.photo_ok, stack,
+        K @ R, K @ np.asarray(T_cur_kf[:3, 3], dtype=np.float64), R,
+        float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
+        float(brightness[0]), float(brightness[1]), 0.5 * cfg.min_depth,
+        _NO_EXCLUDE if exclude is None else exclude,
+        use_photo, use_geo, with_jacobians,
+        valid, m, r, JT,
+    )  # fmt: skip
+    return _residuals_view(m, r, JT.T if with_jacobians else None, valid, use_photo, use_geo)
+
+
+def _evaluate_residuals_numpy(level, stack, T_cur_kf, brightness, cfg, exclude, with_jacobians) -> Residuals:
     K = level.K
     R = T_cur_kf[:3, :3]
     X = level.points
@@ -431,18 +507,7 @@ def evaluate_residuals(
     elif with_jacobians:
         J[n:] = 0
 
-    return Residuals(
-        valid,
-        m[:n],
-        r[:n],
-        J[:n] if (with_jacobians and use_photo) else None,
-        m[n:],
-        r[n:],
-        J[n:] if (with_jacobians and use_geo) else None,
-        m,
-        r,
-        J,
-    )
+    return _residuals_view(m, r, J, valid, use_photo, use_geo)
 
 
 def _abs_median(r: np.ndarray) -> float:
@@ -516,9 +581,48 @@ def _robust_terms(res: Residuals, sc: Scales, ab, cfg: AlignConfig, n_points: in
     return cost / max(n_points, 1), w
 
 
+def _loss_constant(cfg: AlignConfig) -> float:
+    return {"cauchy": cfg.cauchy_c, "huber": cfg.huber_k, "tukey": cfg.tukey_c}[cfg.robust_loss]
+
+
+def _brightness_prior_cost(res: Residuals, sc: Scales, ab, cfg: AlignConfig) -> float:
+    if cfg.affine_brightness and res.m_photo.any():
+        a, b = ab
+        return 0.5 * brightness_prior_weight(res, sc, cfg) * ((a - 1.0) ** 2 + b * b)
+    return 0.0
+
+
+def _kernel_args(res: Residuals, sc: Scales, cfg: AlignConfig) -> tuple:
+    return (
+        res.m, res.r, len(res.r_photo), 1.0 / sc.photo, 1.0 / sc.geo,
+        float(cfg.photometric_weight), float(cfg.geometric_weight),
+        _kernels().LOSS_CODES[cfg.robust_loss], float(_loss_constant(cfg)),
+    )  # fmt: skip
+
+
 def _cost(res: Residuals, sc: Scales, brightness, cfg: AlignConfig, n_points: int) -> float:
     """The robust cost the normal equations minimise, divided by the level's point count."""
+    if cfg.backend == "numba":
+        m, r, n, *rest = _kernel_args(res, sc, cfg)
+        cost = _kernels().robust_cost_kernel(m, r, n, *rest) + _brightness_prior_cost(res, sc, brightness, cfg)
+        return cost / max(n_points, 1)
     return _robust_terms(res, sc, brightness, cfg, n_points, weights=False)[0]
+
+
+def _system(res: Residuals, sc: Scales, brightness, cfg: AlignConfig, n_points: int) -> tuple[float, np.ndarray, np.ndarray]:
+    """(cost as ``_cost``, H, g as ``_normal_equations``) at one estimate: one pass with the kernel."""
+    if cfg.backend == "numba":
+        H = np.empty((8, 8))
+        g = np.empty(8)
+        m, r, n, *rest = _kernel_args(res, sc, cfg)
+        JT = np.ascontiguousarray(res.J.T)  # no copy for the kernel's own residuals
+        cost = _kernels().robust_system_kernel(m, r, JT, n, *rest, H, g, np.empty(2 * n, np.float32))
+        cost += _brightness_prior_cost(res, sc, brightness, cfg)
+        _add_brightness_prior(H, g, res, sc, brightness, cfg)
+        return cost / max(n_points, 1), H, g
+    cost, w = _robust_terms(res, sc, brightness, cfg, n_points)
+    H, g = _normal_equations(res, sc, brightness, cfg, w)
+    return cost, H, g
 
 
 def residual_weights(res: Residuals, sc: Scales, cfg: AlignConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -530,13 +634,20 @@ def residual_weights(res: Residuals, sc: Scales, cfg: AlignConfig) -> tuple[np.n
 
 
 def _normal_equations(res: Residuals, sc: Scales, brightness, cfg: AlignConfig, w: np.ndarray | None = None):
-    """Robustly weighted Gauss-Newton system H (8x8), g (8,), in units of the normalised residuals;
-    ``w``: the row weights of ``_robust_terms`` when already computed."""
+    """Robustly weighted Gauss-Newton system H (8x8), g (8,), in units of the normalised residuals
+    (the numpy reference; ``_system`` dispatches); ``w``: the row weights of ``_robust_terms`` when
+    already computed."""
     if w is None:
         w = _robust_terms(res, sc, brightness, cfg, 1)[1]
     Jw = res.J * w[:, None]
     H = (Jw.T @ res.J).astype(np.float64)
     g = (Jw.T @ res.r).astype(np.float64)
+    _add_brightness_prior(H, g, res, sc, brightness, cfg)
+    return H, g
+
+
+def _add_brightness_prior(H: np.ndarray, g: np.ndarray, res: Residuals, sc: Scales, brightness, cfg: AlignConfig) -> None:
+    """The prior on (a, b) in place; without affine brightness (or photometric rows) they stay fixed."""
     n_photo = int(np.count_nonzero(res.m_photo))
     if n_photo and cfg.affine_brightness:
         a, b = brightness
@@ -550,7 +661,6 @@ def _normal_equations(res: Residuals, sc: Scales, brightness, cfg: AlignConfig, 
         H[:, 6:] = 0
         g[6:] = 0
         H[6, 6] = H[7, 7] = 1.0  # keeps the system regular; (a, b) stay fixed
-    return H, g
 
 
 def _inliers(res: Residuals, sc: Scales, cfg: AlignConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -649,20 +759,21 @@ def solve_level(
     than ``cfg.min_level_points`` residuals at the start), "no_descent" (lambda passed
     ``lm_lambda_max``: no step lowers the cost), "not_finite" (a singular or non-finite system).
     """
+    if cfg.backend == "numba":
+        return _solve_level_numba(ref_l, stack, T_cur_kf, brightness, cfg, iterations, exclude, level)
     n_points = len(ref_l.points)
     T, ab = T_cur_kf, np.asarray(brightness, dtype=np.float64)
     res = evaluate_residuals(ref_l, stack, T, tuple(ab), cfg, exclude)
     if _count(res) < cfg.min_level_points:
         return LevelSolve(T, ab, None, None, 0, "too_few_pixels")
     sc = robust_scales(res, cfg)
-    cost, w = _robust_terms(res, sc, ab, cfg, n_points)
+    cost, H, g = _system(res, sc, ab, cfg, n_points)
     lam = cfg.lm_lambda_init
     done = 0
     f = cfg.coarse_step_tol_factor ** level
     tol_t, tol_r = cfg.step_tol_translation * f, cfg.step_tol_rotation * f
     for _ in range(iterations):
         done += 1
-        H, g = _normal_equations(res, sc, ab, cfg, w)
         Hd = H + lam * np.diag(np.diag(H)) + 1e-12 * np.eye(8)
         try:
             step = -np.linalg.solve(Hd, g)
@@ -679,7 +790,7 @@ def solve_level(
         if cost_new <= cost:
             T, ab, res = T_new, ab_new, res_new
             sc = robust_scales(res, cfg)
-            cost, w = _robust_terms(res, sc, ab, cfg, n_points)
+            cost, H, g = _system(res, sc, ab, cfg, n_points)
             lam = max(lam * cfg.lm_lambda_decrease, cfg.lm_lambda_min)
             if small:
                 return LevelSolve(T, ab, res, sc, done, "converged")
@@ -691,6 +802,38 @@ def solve_level(
             if lam > cfg.lm_lambda_max:
                 return LevelSolve(T, ab, res, sc, done, "no_descent")
     return LevelSolve(T, ab, res, sc, done, "max_iterations")
+
+
+def _solve_level_numba(ref_l, stack, T_cur_kf, brightness, cfg: AlignConfig, iterations: int, exclude, level: int) -> LevelSolve:
+    """``solve_level`` by ``kernels.solve_level_kernel`` (the same loop, compiled whole)."""
+    k = _kernels()
+    n = len(ref_l.points)
+    valid = np.empty((2, n), bool)
+    m = np.empty((2, 2 * n), bool)
+    r = np.empty((2, 2 * n), np.float32)
+    JT = np.empty((2, 8, 2 * n), np.float32)
+    T_out = np.empty((4, 4))
+    ab_out = np.empty(2)
+    scales = np.empty(2)
+    f = cfg.coarse_step_tol_factor**level
+    status, done, i = k.solve_level_kernel(
+        ref_l.points, ref_l.intensity, ref_l.J_photo, ref_l.photo_ok, stack, np.asarray(ref_l.K, np.float64),
+        np.ascontiguousarray(T_cur_kf, dtype=np.float64), np.asarray(brightness, dtype=np.float64).copy(),
+        0.5 * cfg.min_depth, _NO_EXCLUDE if exclude is None else exclude,
+        cfg.use_photometric, cfg.use_geometric and stack.shape[2] > 1,
+        cfg.affine_brightness, float(cfg.brightness_prior), float(cfg.min_sigma_photometric), float(cfg.min_sigma_geometric),
+        float(cfg.photometric_weight), float(cfg.geometric_weight), k.LOSS_CODES[cfg.robust_loss], float(_loss_constant(cfg)),
+        float(cfg.lm_lambda_init), float(cfg.lm_lambda_max), float(cfg.lm_lambda_min),
+        float(cfg.lm_lambda_decrease), float(cfg.lm_lambda_increase),
+        int(iterations), int(cfg.min_level_points), cfg.step_tol_translation * f, cfg.step_tol_rotation * f,
+        valid, m, r, JT, T_out, ab_out, scales,
+    )  # fmt: skip
+    name = k.STATUS_NAMES[status]
+    if name == "too_few_pixels":
+        return LevelSolve(T_out, ab_out, None, None, 0, name)
+    use_photo, use_geo = cfg.use_photometric, cfg.use_geometric and stack.shape[2] > 1
+    res = _residuals_view(m[i], r[i], JT[i].T, valid[i], use_photo, use_geo)
+    return LevelSolve(T_out, ab_out, res, Scales(float(scales[0]), float(scales[1])), int(done), name)
 
 
 def _quality_gate(
@@ -738,7 +881,7 @@ def _quality_gate(
 def alignment_information(res: Residuals, sc: Scales, ab: np.ndarray, T_kf_cur: np.ndarray, cfg: AlignConfig) -> np.ndarray:
     """Gauss-Newton information of the pose at the final estimate, the brightness parameters
     marginalised (Schur complement), in GTSAM's convention and scaled by ``information_scale``."""
-    H, _ = _normal_equations(res, sc, ab, cfg)
+    H = _system(res, sc, ab, cfg, 1)[1]
     Hpp, Hpa, Haa = H[:6, :6], H[:6, 6:], H[6:, 6:]
     info_left = Hpp - Hpa @ np.linalg.solve(Haa, Hpa.T) if cfg.affine_brightness else Hpp
     return cfg.information_scale * information_left_to_gtsam(info_left, T_kf_cur, order="vw")
