@@ -56,8 +56,8 @@ def test_config_checks_method():
         AlignerConfig(method="icp")
 
 
-def test_importing_vo_align_does_not_import_open3d():
-    code = "import sys, vo.align; print('open3d' in sys.modules)"
+def test_importing_vo_align_does_not_import_open3d_or_numba():
+    code = "import sys, vo.align; print('open3d' in sys.modules, 'numba' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=Path(__file__).parents[2])
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "False"
+    assert out.stdout.strip() == "False False"

@@ -159,3 +159,20 @@ def test_alignment_without_current_depth_equals_numpy(real_pair):
 def test_backend_is_checked():
     with pytest.raises(ValueError, match="backend"):
         direct.AlignConfig(backend="cuda")
+
+
+def test_first_compilation_is_announced_once(monkeypatch, caplog):
+    from vo.align import kernels
+
+    monkeypatch.setattr(direct, "_KERNELS", None)
+    monkeypatch.setattr(kernels, "is_compiled", lambda: False)
+    with caplog.at_level("WARNING", logger="vo.align.direct"):
+        assert direct._kernels() is kernels
+        assert direct._kernels() is kernels
+    msgs = [r.getMessage() for r in caplog.records if "compiling" in r.getMessage()]
+    assert len(msgs) == 1 and kernels.cache_dir() in msgs[0]
+    monkeypatch.setattr(direct, "_KERNELS", None)
+    caplog.clear()
+    monkeypatch.setattr(kernels, "is_compiled", lambda: True)
+    direct._kernels()
+    assert not caplog.records
