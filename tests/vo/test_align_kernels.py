@@ -176,3 +176,20 @@ def test_first_compilation_is_announced_once(monkeypatch, caplog):
     monkeypatch.setattr(kernels, "is_compiled", lambda: True)
     direct._kernels()
     assert not caplog.records
+
+
+def test_without_numba_the_numpy_version_runs(real_pair, monkeypatch, caplog):
+    """numba missing (an exotic platform): one warning, then the numpy reference, same pose."""
+    import sys
+
+    kf, cur, K, _ = real_pair
+    ref = direct.prepare_reference(kf.image, kf.depth, K, NUMBA)
+    expected = direct.align(ref, cur.image, cur.depth, K, np.eye(4), NUMPY)
+    monkeypatch.setattr(direct, "_KERNELS", None)
+    monkeypatch.setitem(sys.modules, "vo.align.kernels", None)  # import fails as if numba were missing
+    monkeypatch.delattr(sys.modules["vo.align"], "kernels", raising=False)  # (a submodule is also an attribute)
+    with caplog.at_level("WARNING", logger="vo.align.direct"):
+        r = direct.align(ref, cur.image, cur.depth, K, np.eye(4), NUMBA)
+        direct.align(ref, cur.image, cur.depth, K, np.eye(4), NUMBA)
+    assert sum("numba cannot be imported" in rec.getMessage() for rec in caplog.records) == 1
+    np.testing.assert_allclose(r.T_kf_cur, expected.T_kf_cur, atol=1e-12)

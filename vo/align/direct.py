@@ -377,12 +377,12 @@ def evaluate_residuals(
     Public for tests and diagnostics (the information-matrix test differentiates it numerically).
     ``cfg.backend`` picks the compiled kernel or the numpy reference (same outputs).
     """
-    if cfg.backend == "numba":
+    if _compiled(cfg):
         return _evaluate_residuals_numba(level, stack, T_cur_kf, brightness, cfg, exclude, with_jacobians)
     return _evaluate_residuals_numpy(level, stack, T_cur_kf, brightness, cfg, exclude, with_jacobians)
 
 
-_KERNELS = None
+_KERNELS = None  # the kernels module once imported; False when numba cannot be imported
 
 
 def _kernels():
@@ -399,6 +399,25 @@ def _kernels():
             )
         _KERNELS = kernels
     return _KERNELS
+
+
+def _compiled(cfg: AlignConfig) -> bool:
+    """Use the compiled kernels? (backend "numba" and numba importable; otherwise the numpy
+    reference, with one warning: same results, ~2.5x slower.)"""
+    global _KERNELS
+    if cfg.backend != "numba" or _KERNELS is False:
+        return False
+    if _KERNELS is None:
+        try:
+            _kernels()
+        except ImportError as exc:
+            logging.getLogger(__name__).warning(
+                "vo.align: numba cannot be imported (%s): the direct aligner runs its numpy version "
+                "(same results, slower; pip install numba, or set align.direct.backend=numpy)", exc
+            )
+            _KERNELS = False
+            return False
+    return True
 
 
 _NO_EXCLUDE = np.zeros((0, 0), bool)
@@ -602,7 +621,7 @@ def _kernel_args(res: Residuals, sc: Scales, cfg: AlignConfig) -> tuple:
 
 def _cost(res: Residuals, sc: Scales, brightness, cfg: AlignConfig, n_points: int) -> float:
     """The robust cost the normal equations minimise, divided by the level's point count."""
-    if cfg.backend == "numba":
+    if _compiled(cfg):
         m, r, n, *rest = _kernel_args(res, sc, cfg)
         cost = _kernels().robust_cost_kernel(m, r, n, *rest) + _brightness_prior_cost(res, sc, brightness, cfg)
         return cost / max(n_points, 1)
@@ -611,7 +630,7 @@ def _cost(res: Residuals, sc: Scales, brightness, cfg: AlignConfig, n_points: in
 
 def _system(res: Residuals, sc: Scales, brightness, cfg: AlignConfig, n_points: int) -> tuple[float, np.ndarray, np.ndarray]:
     """(cost as ``_cost``, H, g as ``_normal_equations``) at one estimate: one pass with the kernel."""
-    if cfg.backend == "numba":
+    if _compiled(cfg):
         H = np.empty((8, 8))
         g = np.empty(8)
         m, r, n, *rest = _kernel_args(res, sc, cfg)
@@ -759,7 +778,7 @@ def solve_level(
     than ``cfg.min_level_points`` residuals at the start), "no_descent" (lambda passed
     ``lm_lambda_max``: no step lowers the cost), "not_finite" (a singular or non-finite system).
     """
-    if cfg.backend == "numba":
+    if _compiled(cfg):
         return _solve_level_numba(ref_l, stack, T_cur_kf, brightness, cfg, iterations, exclude, level)
     n_points = len(ref_l.points)
     T, ab = T_cur_kf, np.asarray(brightness, dtype=np.float64)
