@@ -1,17 +1,22 @@
-"""Compiled (Numba) kernels of the direct aligner's inner loop: residuals, robust cost, normal equations.
+"""Compiled (numba) inner loop of the direct aligner: ``solve_level_kernel`` is one pyramid level's
+whole Levenberg-Marquardt loop of ``vo.align.direct.solve_level``.
 
 The same maths as the numpy code in ``vo.align.direct`` (which stays as the reference and as
-``AlignConfig.backend = "numpy"``), fused into one pass over the points: the numpy version spends
-its time in ~40 array operations of a few thousand elements each, each paying numpy's per-call
-overhead and a trip through memory; here each point's projection, bilinear gather, residuals,
-Jacobian rows, robust weight and its share of the 8x8 normal equations are computed in registers.
+``AlignConfig.backend = "numpy"``). The numpy version spends its time in ~40 array operations of a
+few thousand elements per iteration, each paying numpy's per-call overhead and a trip through
+memory, plus the Python of the loop; here one pass over the points does each point's projection,
+bilinear gather, residuals and Jacobian rows (stored column-major, (8, 2N)), then the robust weights
+and the 8x8 normal equations as 44 contiguous dot products, and the loop (robust scales by
+quickselect, the damped 8x8 solve, the SE(3) retraction, accept / reject) stays compiled.
 tests/vo/test_align_kernels.py checks every output against the numpy version.
 
-Arithmetic is float64 inside (float32 in and out): the numpy version works in float32 throughout,
-so the two agree to float32 rounding, not bit for bit.
+Per-point arithmetic is float64 (float32 in and out), the normal equations' sums float32 as numpy's
+matrix product: the numpy version projects in float32, so the two agree to float32 rounding (a few
+1e-5 px), not bit for bit.
 
 Importing this module imports numba (~0.3 s); ``vo.align.direct`` imports it at the first alignment.
-Kernels are compiled on first use and cached on disk next to this file (``cache=True``).
+Kernels are compiled on first use (~25 s on 2 cores) and cached on disk next to this file
+(``cache=True``; numba falls back to a user-wide cache folder when this one is read-only).
 """
 
 from __future__ import annotations
