@@ -455,7 +455,7 @@ def _evaluate_residuals_numba(level, stack, T_cur_kf, brightness, cfg, exclude, 
         K @ R, K @ np.asarray(T_cur_kf[:3, 3], dtype=np.float64), R,
         float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
         float(brightness[0]), float(brightness[1]), 0.5 * cfg.min_depth,
-        _NO_EXCLUDE if exclude is None else exclude,
+        _NO_EXCLUDE if exclude is None else np.ascontiguousarray(exclude, dtype=bool),
         use_photo, use_geo, with_jacobians,
         valid, m, r, JT,
     )  # fmt: skip
@@ -836,9 +836,9 @@ def _solve_level_numba(ref_l, stack, T_cur_kf, brightness, cfg: AlignConfig, ite
     scales = np.empty(2)
     f = cfg.coarse_step_tol_factor**level
     status, done, i = k.solve_level_kernel(
-        ref_l.points, ref_l.intensity, ref_l.J_photo, ref_l.photo_ok, stack, np.asarray(ref_l.K, np.float64),
+        ref_l.points, ref_l.intensity, ref_l.J_photo, ref_l.photo_ok, stack, np.ascontiguousarray(ref_l.K, dtype=np.float64),
         np.ascontiguousarray(T_cur_kf, dtype=np.float64), np.asarray(brightness, dtype=np.float64).copy(),
-        0.5 * cfg.min_depth, _NO_EXCLUDE if exclude is None else exclude,
+        0.5 * cfg.min_depth, _NO_EXCLUDE if exclude is None else np.ascontiguousarray(exclude, dtype=bool),
         cfg.use_photometric, cfg.use_geometric and stack.shape[2] > 1,
         cfg.affine_brightness, float(cfg.brightness_prior), float(cfg.min_sigma_photometric), float(cfg.min_sigma_geometric),
         float(cfg.photometric_weight), float(cfg.geometric_weight), k.LOSS_CODES[cfg.robust_loss], float(_loss_constant(cfg)),
