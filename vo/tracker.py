@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vo.align import AlignResult, align, make_aligner
+from vo.align.direct import warm_up
 from vo.align.result import invert_se3, pose_error
 from vo.config import VOConfig
 from vo.dynamic_mask import DynamicMaskConfig, DynamicMasks, dynamic_mask, signed_depth_difference
@@ -106,6 +107,8 @@ class Tracker(TrackerBase):
     def __init__(self, cfg: VOConfig, mask_cfg: DynamicMaskConfig | None = None):
         super().__init__(cfg)
         self.mask_cfg = mask_cfg or cfg.mask
+        if cfg.align.method == "direct":
+            warm_up(cfg.align.direct)  # the aligner's kernels compiled / loaded before the first frame
 
     # --- keyframes ------------------------------------------------------------------------------
 

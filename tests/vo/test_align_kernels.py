@@ -193,3 +193,32 @@ def test_without_numba_the_numpy_version_runs(real_pair, monkeypatch, caplog):
         direct.align(ref, cur.image, cur.depth, K, np.eye(4), NUMBA)
     assert sum("numba cannot be imported" in rec.getMessage() for rec in caplog.records) == 1
     np.testing.assert_allclose(r.T_kf_cur, expected.T_kf_cur, atol=1e-12)
+
+
+def test_warm_up_compiles_once_and_the_loop_calls_it(monkeypatch):
+    """The VO loop's direct tracker warms the kernels before its first frame (no frame's timing
+    pays the compilation); the flow tracker only when it refines with the aligner."""
+    from vo.config import VOConfig
+    from vo.mono.tracker import FlowTracker
+    from vo.tracker import Tracker
+
+    calls = []
+    monkeypatch.setattr(direct, "_WARM", False)
+    real = direct.align_prepared
+    monkeypatch.setattr(direct, "align_prepared", lambda *a, **k: calls.append(1) or real(*a, **k))
+    direct.warm_up()
+    direct.warm_up()
+    assert len(calls) == 1 and direct._WARM
+    seen = []
+    import vo.mono.tracker as mono_tracker
+    import vo.tracker as tracker
+
+    monkeypatch.setattr(tracker, "warm_up", lambda cfg: seen.append("direct"))
+    monkeypatch.setattr(mono_tracker, "warm_up", lambda cfg: seen.append("flow"))
+    Tracker(VOConfig())
+    FlowTracker(VOConfig(pose="flow"))
+    assert seen == ["direct"]
+    cfg = VOConfig(pose="flow")
+    cfg.mono.refine = True
+    FlowTracker(cfg)
+    assert seen == ["direct", "flow"]

@@ -420,6 +420,26 @@ def _compiled(cfg: AlignConfig) -> bool:
     return True
 
 
+_WARM = False
+
+
+def warm_up(cfg: AlignConfig | None = None) -> None:
+    """Compile (the first use on a machine, ~25 s) or load (~0.5 s) the kernels now, by aligning a
+    tiny synthetic pair: the VO loop calls it before its first frame, so no frame's timing pays."""
+    global _WARM
+    cfg = cfg or AlignConfig()
+    if _WARM or not _compiled(cfg):
+        return
+    v, u = np.mgrid[0:32, 0:32].astype(np.float32)
+    image = 0.5 + 0.25 * np.sin(u / 3.0) * np.cos(v / 4.0)
+    depth = 2.0 + 0.01 * u
+    K = np.array([[30.0, 0.0, 15.5], [0.0, 30.0, 15.5], [0.0, 0.0, 1.0]])
+    small = AlignConfig(levels=1, iterations=(2,), num_points=200, backend=cfg.backend)
+    ref = prepare_reference(image, depth, K, small)
+    align_prepared(ref, prepare_frame(image, depth, K, small), np.eye(4), small)
+    _WARM = True
+
+
 _NO_EXCLUDE = np.zeros((0, 0), bool)
 _NO_JACOBIAN = np.zeros((8, 0), np.float32)
 

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vo.align import make_aligner
+from vo.align.direct import warm_up
 from vo.align.result import AlignResult, failed_result, invert_se3, pose_error
 from vo.config import VOConfig
 from vo.edges import sigma_information
@@ -121,6 +122,8 @@ class FlowTracker(TrackerBase):
         self._next_exponent = 1.0
         # points followed over keyframes for the final bundle adjustment (vo.mono.bundle)
         self.tracks = KeyframeTracks(self.mono.bundle.tracks) if self.mono.bundle.enabled else None
+        if self.mono.refine and cfg.align.method == "direct":
+            warm_up(cfg.align.direct)  # the refinement's kernels compiled / loaded before the first frame
 
     # --- keyframes ------------------------------------------------------------------------------
 
