@@ -62,7 +62,7 @@ def test_residuals_and_jacobians_equal_numpy(real_pair, prepared, lvl, masked):
     np.testing.assert_allclose(a.r, b.r, rtol=1e-4, atol=3e-5)
     m = a.m
     scale = np.abs(b.J[m]).max(axis=0) + 1e-12  # per column: the columns differ by orders of magnitude
-    assert np.abs(a.J[m] - b.J[m]).max(axis=0).max() / 1.0 < 1e-3 * scale.max()
+    assert np.abs(a.J[m] - b.J[m]).max() < 1e-3 * scale.max()
     np.testing.assert_allclose(a.J[m] / scale, b.J[m] / scale, atol=1e-4)
     # without Jacobians: the same residuals
     c = _residuals(NUMBA, ref, frame, lvl, T, ab, exclude, with_jacobians=False)

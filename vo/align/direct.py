@@ -440,6 +440,11 @@ def warm_up(cfg: AlignConfig | None = None) -> None:
     _WARM = True
 
 
+def _terms(cfg: AlignConfig, stack: np.ndarray) -> tuple[bool, bool]:
+    """(photometric, geometric) residuals used against this current-frame stack (geometric needs its depth)."""
+    return cfg.use_photometric, bool(cfg.use_geometric and stack.shape[2] > 1)
+
+
 _NO_EXCLUDE = np.zeros((0, 0), bool)
 _NO_JACOBIAN = np.zeros((8, 0), np.float32)
 
@@ -464,8 +469,7 @@ def _evaluate_residuals_numba(level, stack, T_cur_kf, brightness, cfg, exclude, 
     K = level.K
     R = np.ascontiguousarray(T_cur_kf[:3, :3], dtype=np.float64)
     n = len(level.points)
-    use_photo = cfg.use_photometric
-    use_geo = cfg.use_geometric and stack.shape[2] > 1
+    use_photo, use_geo = _terms(cfg, stack)
     valid = np.empty(n, bool)
     m = np.empty(2 * n, bool)
     r = np.empty(2 * n, np.float32)
@@ -508,8 +512,7 @@ def _evaluate_residuals_numpy(level, stack, T_cur_kf, brightness, cfg, exclude, 
     m = np.zeros(2 * n, bool)
     r = np.zeros(2 * n, np.float32)
     J = np.empty((2 * n, 8), np.float32) if with_jacobians else None
-    use_photo = cfg.use_photometric
-    use_geo = cfg.use_geometric and stack.shape[2] > 1
+    use_photo, use_geo = _terms(cfg, stack)
 
     if use_photo:
         m_photo = np.logical_and(valid, level.photo_ok, out=m[:n])
@@ -612,9 +615,7 @@ def _robust_terms(res: Residuals, sc: Scales, ab, cfg: AlignConfig, n_points: in
         t = np.clip(1.0 - x * x * np.float32(1.0 / c**2), 0.0, None)
         cost = (c * c / 6.0) * float(np.dot(tw, 1.0 - t * t * t))
         w = t * t if weights else None
-    if cfg.affine_brightness and res.m_photo.any():
-        a, b = ab
-        cost += 0.5 * brightness_prior_weight(res, sc, cfg) * ((a - 1.0) ** 2 + b * b)
+    cost += _brightness_prior_cost(res, sc, ab, cfg)
     if w is not None:
         w = (w * (tw * inv * inv)).astype(np.float32) * res.m
     return cost / max(n_points, 1), w
@@ -855,11 +856,12 @@ def _solve_level_numba(ref_l, stack, T_cur_kf, brightness, cfg: AlignConfig, ite
     ab_out = np.empty(2)
     scales = np.empty(2)
     f = cfg.coarse_step_tol_factor**level
+    use_photo, use_geo = _terms(cfg, stack)
     status, done, i = k.solve_level_kernel(
         ref_l.points, ref_l.intensity, ref_l.J_photo, ref_l.photo_ok, stack, np.ascontiguousarray(ref_l.K, dtype=np.float64),
         np.ascontiguousarray(T_cur_kf, dtype=np.float64), np.asarray(brightness, dtype=np.float64).copy(),
         0.5 * cfg.min_depth, _NO_EXCLUDE if exclude is None else np.ascontiguousarray(exclude, dtype=bool),
-        cfg.use_photometric, cfg.use_geometric and stack.shape[2] > 1,
+        use_photo, use_geo,
         cfg.affine_brightness, float(cfg.brightness_prior), float(cfg.min_sigma_photometric), float(cfg.min_sigma_geometric),
         float(cfg.photometric_weight), float(cfg.geometric_weight), k.LOSS_CODES[cfg.robust_loss], float(_loss_constant(cfg)),
         float(cfg.lm_lambda_init), float(cfg.lm_lambda_max), float(cfg.lm_lambda_min),
@@ -870,7 +872,6 @@ def _solve_level_numba(ref_l, stack, T_cur_kf, brightness, cfg: AlignConfig, ite
     name = k.STATUS_NAMES[status]
     if name == "too_few_pixels":
         return LevelSolve(T_out, ab_out, None, None, 0, name)
-    use_photo, use_geo = cfg.use_photometric, cfg.use_geometric and stack.shape[2] > 1
     res = _residuals_view(m[i], r[i], JT[i].T, valid[i], use_photo, use_geo)
     return LevelSolve(T_out, ab_out, res, Scales(float(scales[0]), float(scales[1])), int(done), name)
 
