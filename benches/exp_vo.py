@@ -6,8 +6,9 @@
            geometry ends up in the map (vo.map_eval).
 2. 7scenes the real 7-Scenes excerpt (500 frames, 320x256, depth registered to RGB), --depth sensor:
            ATE of scvo (pose graph), scvo without the pose graph (chained keyframes), and Open3D's
-           RGB-D odometry chained frame to frame on the same frames (the baseline); the direct
-           aligner chained frame to frame for context.
+           RGB-D odometry chained frame to frame on the same frames (the baseline), Open3D's dense
+           SLAM model (frame-to-model tracking against the raycast TSDF, KinectFusion-style); the
+           direct aligner chained frame to frame for context.
 3. mono    monocular --depth net with a checkpoint on 7-Scenes and/or KITTI 07: Sim(3) ATE of scvo
            (--pose flow, both, align, posenet) against PoseNet-only chaining (PoseNet T_prev_cur
            multiplied frame to frame); benches/exp_mono.py has the flow tracker's full comparison.
@@ -73,6 +74,8 @@ def _print_rows(rows: list[dict]) -> None:
         extra = ""
         if "keyframes" in r:
             extra = f"  kf {r['keyframes']}, edges {r['edges']}, lost {r['lost']}, {r['fps']:.1f} fps"
+        elif "ms_per_frame" in r:
+            extra = f"  {r['ms_per_frame']:.1f} ms/frame"
         print(f"  {r['name']:<44s} ATE RMSE {ate} ({r['align']}, {r['matched']} poses matched){extra}")
 
 
@@ -84,6 +87,44 @@ def chained_trajectory(seq, step) -> Trajectory:
             T.append(T[-1] @ step(prev, f))
         prev = f
     return Trajectory(seq.timestamps[: len(T)], np.stack(T))
+
+
+def open3d_frame_to_model(seq, voxel_size: float = 0.0117, depth_max: float = 4.0) -> tuple[Trajectory, float]:
+    """Open3D's dense RGB-D SLAM model (KinectFusion-style): every frame tracked point-to-plane against
+    the TSDF raycast at the previous pose, then integrated; (trajectory, ms per frame).
+
+    The classical frame-to-model baseline (open3d.t.pipelines.slam.Model, CPU). Its settings follow
+    Open3D's dense SLAM example (block resolution 16, truncation 8 voxels, depth difference 0.07);
+    the voxel (0.0117 m, 6 m / 512) was the better of 0.0058 and 0.0117 on frames 0-249."""
+    import open3d as o3d
+
+    from vo.align.pyramid import clean_depth
+
+    slam = o3d.t.pipelines.slam
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # its raycast logs every range reallocation
+    dev = o3d.core.Device("CPU:0")
+    K = o3d.core.Tensor(np.asarray(seq.K, dtype=np.float64))
+    T = np.eye(4)
+    model = slam.Model(voxel_size, 16, 40000, o3d.core.Tensor(T), dev)
+    poses, frame, raycast, spent = [], None, None, 0.0
+    for i, f in enumerate(seq):
+        depth_m = clean_depth(f.depth, depth_max).astype(np.float32)
+        color = np.ascontiguousarray(f.image.astype(np.float32) / 255.0)
+        t = time.perf_counter()
+        if frame is None:
+            frame = slam.Frame(depth_m.shape[0], depth_m.shape[1], K, dev)
+            raycast = slam.Frame(depth_m.shape[0], depth_m.shape[1], K, dev)
+        frame.set_data_from_image("depth", o3d.t.geometry.Image(o3d.core.Tensor(depth_m)))
+        frame.set_data_from_image("color", o3d.t.geometry.Image(o3d.core.Tensor(color)))
+        if i > 0:
+            r = model.track_frame_to_model(frame, raycast, 1.0, depth_max, 0.07)
+            T = T @ r.transformation.cpu().numpy()
+        poses.append(T.copy())
+        model.update_frame_pose(i, o3d.core.Tensor(T))
+        model.integrate(frame, 1.0, depth_max, 8.0)
+        model.synthesize_model_frame(raycast, 1.0, 0.1, depth_max, 8.0, False)
+        spent += time.perf_counter() - t
+    return Trajectory(seq.timestamps[: len(poses)], np.stack(poses)), 1e3 * spent / len(poses)
 
 
 # --- 1. synthetic --------------------------------------------------------------------------------
@@ -153,6 +194,10 @@ def exp_7scenes(args, out: Path) -> dict:
     base = evaluate_trajectory(chained_trajectory(seq, o3d_step), gt)
     rows.append({"name": "Open3D RGB-D odometry, frame to frame (baseline)", "ate_rmse_m": base.ate.rmse,
                  "align": base.align, "matched": base.matched, "wall_s": time.perf_counter() - t})
+    f2m, ms = open3d_frame_to_model(seq)
+    f2m_ev = evaluate_trajectory(f2m, gt)
+    rows.append({"name": "Open3D dense SLAM, frame to model", "ate_rmse_m": f2m_ev.ate.rmse, "align": f2m_ev.align,
+                 "matched": f2m_ev.matched, "ms_per_frame": ms})
     vel = [np.eye(4)]
 
     def direct_step(a, b):

@@ -236,6 +236,18 @@ def test_real_7scenes_slice(shared_data, tmp_path):
     assert ev.rpe_trans.rmse < 0.02 and ev.rpe_rot_deg.rmse < 1.0
 
 
+def test_open3d_frame_to_model_baseline_tracks_real_frames(shared_data):
+    """benches/exp_vo.py's frame-to-model baseline (Open3D's dense SLAM model) is wired the right
+    way round: on 40 real 7-Scenes frames it follows the ground truth to about a centimetre (0.6 cm
+    here; with the step inverted, T @ inv(step), Open3D loses the track and raises)."""
+    from benches.exp_vo import open3d_frame_to_model
+
+    seq = open_sequence(shared_data / "7scenes_redkitchen_0-499", size=(320, 256), end=40)
+    traj, ms = open3d_frame_to_model(seq)
+    assert traj.T_world_cam.shape == (40, 4, 4) and ms > 0
+    assert evaluate_trajectory(traj, seq.ground_truth).ate.rmse < 0.015
+
+
 def test_final_fusion_runs_on_its_own_from_a_finished_run(synth, masked_run):
     """vo.fuse_keyframes rebuilds the map from the run's keyframe records, the optimised keyframe
     poses as written (keyframes.txt, graph.json scales) and the sequence's frames: the mesh.ply the

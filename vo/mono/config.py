@@ -278,7 +278,11 @@ class MonoConfig:
     # long-run scale from the network (a constant bias of c_geo only rescales the whole map).
     # 0: the network scale alone. Measured (same data as above) at 0 / 0.5 / 0.8 / 1: KITTI
     # 0.538 / 0.544 / 0.859 / 3.55 m (propagation through a weak DepthNet's compressed depth shrinks
-    # the scale at every forward step), 7-Scenes 7.2 / 7.2 / 6.6 / 5.6 cm: off by default.
+    # the scale at every forward step), 7-Scenes 7.2 / 7.2 / 6.6 / 5.6 cm: off by default. Rechecked
+    # with the depth calibration on (three 8-minute KITTI models, two adapted 7-Scenes ones): 0.5 on
+    # KITTI 0-79 0.154 / 0.159 / 0.160 vs 0.138 / 0.168 / 0.149 m, 7-Scenes 0-199 3.10 / 3.06 vs
+    # 3.04 / 2.93 cm; KITTI 0-159 better (0.80-0.95 vs 0.98-1.44 m) but 80-159, the 28-minute model
+    # and the synthetic sequence worse (9.6 -> 21.0 cm): still off.
     keyframe_scale_memory: float = 0.0
     # The edge to a new keyframe gets its length times c_geo ** -edge_length_blend: 0.5 takes the
     # length half from the old keyframe's depth (as tracked) and half from the new one's, in log
