@@ -21,6 +21,12 @@ class LoopClosureConfig:
     similarity_threshold: float = 0.6  # cosine similarity a candidate must reach
     top_k: int = 3  # at most this many candidates per query
     min_candidate_separation: int = 5  # candidates at least this many keyframes apart (no near-duplicates)
+    # A candidate must also be at least as similar to the query as the least similar of the query's
+    # last ``neighbour_keyframes`` keyframes (ORB-SLAM's relative test: where every view looks alike
+    # to the descriptor, as a street does to a weakly trained network, the absolute threshold
+    # proposes old keyframes at every new one, each verified and rejected). 0: the absolute
+    # threshold alone.
+    neighbour_keyframes: int = 3
 
 
 class LoopClosureDetector:
@@ -30,6 +36,8 @@ class LoopClosureDetector:
         self.cfg = cfg or LoopClosureConfig()
         if self.cfg.top_k < 1:
             raise ValueError(f"top_k must be >= 1, got {self.cfg.top_k}")
+        if self.cfg.neighbour_keyframes < 0:
+            raise ValueError(f"neighbour_keyframes must be >= 0 (0: off), got {self.cfg.neighbour_keyframes}")
         self._desc = np.zeros((0, 0), np.float32)  # (capacity, D), grown by doubling
         self._ids = np.zeros(0, np.int64)
         self._times = np.zeros(0, np.float64)
@@ -95,7 +103,10 @@ class LoopClosureDetector:
         if timestamp is not None and c.min_gap_seconds > 0:
             dt = float(timestamp) - self._times[: self._n]
             ok &= ~(np.abs(dt) < c.min_gap_seconds)  # NaN (no timestamp) passes
-        ok &= sim >= c.similarity_threshold
+        threshold = c.similarity_threshold
+        if c.neighbour_keyframes > 0 and row > 0:
+            threshold = max(threshold, float(sim[max(0, row - c.neighbour_keyframes) : row].min()))
+        ok &= sim >= threshold
         cand = np.flatnonzero(ok)
         if not len(cand):
             return []

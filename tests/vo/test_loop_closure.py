@@ -49,6 +49,31 @@ def test_threshold_top_k_and_candidate_separation():
     assert [kf for kf, _ in det.query(q, 100)] == [1]
 
 
+def test_a_candidate_must_be_as_similar_as_the_query_s_own_last_keyframes():
+    """ORB-SLAM's relative test (``neighbour_keyframes``): where every view looks alike (old
+    keyframes 0.8 similar, the last three 0.85-0.9), the absolute threshold alone proposes old
+    keyframes; with the test only a revisit more similar than the neighbours (0.95) is proposed."""
+
+    def desc(s):
+        return unit(np.r_[s, np.sqrt(1 - s**2), np.zeros(6)])
+
+    q = unit(np.r_[1.0, np.zeros(7)])
+    sims = [0.8] * 12 + [0.9, 0.85, 0.9]
+    base = dict(min_gap_keyframes=3, min_gap_seconds=0, similarity_threshold=0.6, top_k=3, min_candidate_separation=1)
+    for n_neighbours, expected in ((0, [0, 1, 2]), (3, [])):
+        det = LoopClosureDetector(LoopClosureConfig(neighbour_keyframes=n_neighbours, **base))
+        for k, s in enumerate(sims):
+            det.add(k, desc(s))
+        assert [kf for kf, _ in det.query(q, 15)] == expected
+    sims[5] = 0.95  # a real revisit stands out from the neighbours
+    det = LoopClosureDetector(LoopClosureConfig(neighbour_keyframes=3, **base))
+    for k, s in enumerate(sims):
+        det.add(k, desc(s))
+    assert [kf for kf, _ in det.query(q, 15)] == [5]
+    with pytest.raises(ValueError, match="neighbour_keyframes"):
+        LoopClosureDetector(LoopClosureConfig(neighbour_keyframes=-1))
+
+
 def test_time_gap_excludes_candidates_close_in_time():
     det = LoopClosureDetector(LoopClosureConfig(min_gap_keyframes=0, min_gap_seconds=2.0, similarity_threshold=0.0))
     d = unit(np.ones(4))
@@ -119,7 +144,9 @@ def test_fallback_descriptor_ranks_same_place_above_distant_on_7scenes(kitchen):
     assert len(pos) > 1000 and auc > 0.9
 
     # top-1 candidate precision through the detector, as the VO loop would query it
-    det = LoopClosureDetector(LoopClosureConfig(min_gap_keyframes=30, min_gap_seconds=1.0, similarity_threshold=-1.0, top_k=1))
+    # (every frame is a "keyframe" here, so the relative test against the last ones is off)
+    det = LoopClosureDetector(LoopClosureConfig(min_gap_keyframes=30, min_gap_seconds=1.0, similarity_threshold=-1.0, top_k=1,
+                                                neighbour_keyframes=0))
     hits, chance = [], []
     for k in range(n):
         if k > 30 and (same[k, : k - 30]).any():
