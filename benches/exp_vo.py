@@ -101,29 +101,33 @@ def open3d_frame_to_model(seq, voxel_size: float = 0.0117, depth_max: float = 4.
     from vo.align.pyramid import clean_depth
 
     slam = o3d.t.pipelines.slam
-    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # its raycast logs every range reallocation
     dev = o3d.core.Device("CPU:0")
     K = o3d.core.Tensor(np.asarray(seq.K, dtype=np.float64))
     T = np.eye(4)
     model = slam.Model(voxel_size, 16, 40000, o3d.core.Tensor(T), dev)
     poses, frame, raycast, spent = [], None, None, 0.0
-    for i, f in enumerate(seq):
-        depth_m = clean_depth(f.depth, depth_max).astype(np.float32)
-        color = np.ascontiguousarray(f.image.astype(np.float32) / 255.0)
-        t = time.perf_counter()
-        if frame is None:
-            frame = slam.Frame(depth_m.shape[0], depth_m.shape[1], K, dev)
-            raycast = slam.Frame(depth_m.shape[0], depth_m.shape[1], K, dev)
-        frame.set_data_from_image("depth", o3d.t.geometry.Image(o3d.core.Tensor(depth_m)))
-        frame.set_data_from_image("color", o3d.t.geometry.Image(o3d.core.Tensor(color)))
-        if i > 0:
-            r = model.track_frame_to_model(frame, raycast, 1.0, depth_max, 0.07)
-            T = T @ r.transformation.cpu().numpy()
-        poses.append(T.copy())
-        model.update_frame_pose(i, o3d.core.Tensor(T))
-        model.integrate(frame, 1.0, depth_max, 8.0)
-        model.synthesize_model_frame(raycast, 1.0, 0.1, depth_max, 8.0, False)
-        spent += time.perf_counter() - t
+    verbosity = o3d.utility.get_verbosity_level()
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # its raycast logs every range reallocation
+    try:
+        for i, f in enumerate(seq):
+            depth_m = clean_depth(f.depth, depth_max).astype(np.float32)
+            color = np.ascontiguousarray(f.image.astype(np.float32) / 255.0)
+            t = time.perf_counter()
+            if frame is None:
+                frame = slam.Frame(depth_m.shape[0], depth_m.shape[1], K, dev)
+                raycast = slam.Frame(depth_m.shape[0], depth_m.shape[1], K, dev)
+            frame.set_data_from_image("depth", o3d.t.geometry.Image(o3d.core.Tensor(depth_m)))
+            frame.set_data_from_image("color", o3d.t.geometry.Image(o3d.core.Tensor(color)))
+            if i > 0:
+                r = model.track_frame_to_model(frame, raycast, 1.0, depth_max, 0.07)
+                T = T @ r.transformation.cpu().numpy()  # T_world_prev @ T_prev_cur
+            poses.append(T.copy())
+            model.update_frame_pose(i, o3d.core.Tensor(T))
+            model.integrate(frame, 1.0, depth_max, 8.0)
+            model.synthesize_model_frame(raycast, 1.0, 0.1, depth_max, 8.0, False)
+            spent += time.perf_counter() - t
+    finally:
+        o3d.utility.set_verbosity_level(verbosity)
     return Trajectory(seq.timestamps[: len(poses)], np.stack(poses)), 1e3 * spent / len(poses)
 
 
