@@ -402,6 +402,35 @@ def reexpress_non_keyframes(
     return dict(zip(ids, out))
 
 
+def blend_spans(
+    frame_refs: Mapping[int, tuple[int, np.ndarray]],
+    frame_index: Mapping[int, int],
+    kf_frame_index: Mapping[int, int],
+    next_kf: Mapping[int, int],
+    attached: Mapping[int, np.ndarray],
+    carried: Mapping[int, np.ndarray],
+) -> dict[int, np.ndarray]:
+    """Frames between two keyframes without a jump where the next keyframe starts.
+
+    A frame tracked against keyframe k is blended on SE(3) (``Pose3.slerp``) between ``attached[f]``
+    (its pose placed from k) and ``carried[f]`` (the same frame placed from the next keyframe
+    j = ``next_kf[k]``) by its position alpha = (index - index of k) / (index of j - index of k) in
+    the span (sequence indices: ``frame_index`` per frame, ``kf_frame_index`` per keyframe), so k's
+    own frame keeps k's pose and the span ends where j begins. Frames with no next keyframe or no
+    carried pose keep the attached one. Returns {frame_id: T_world_frame}."""
+    out: dict[int, np.ndarray] = {}
+    for f, (k, _) in frame_refs.items():
+        A = np.asarray(attached[f], np.float64)
+        j = next_kf.get(int(k))
+        if j is None or f not in carried:
+            out[f] = A
+            continue
+        a, b = kf_frame_index[int(k)], kf_frame_index[j]
+        alpha = float(np.clip((frame_index[f] - a) / (b - a), 0.0, 1.0)) if b > a else 0.0
+        out[f] = A if alpha <= 0.0 else gtsam.Pose3(A).slerp(alpha, gtsam.Pose3(np.asarray(carried[f], np.float64))).matrix()
+    return out
+
+
 def blend_between_keyframes(
     frame_refs: Mapping[int, tuple[int, np.ndarray]],
     frame_index: Mapping[int, int],
@@ -410,19 +439,16 @@ def blend_between_keyframes(
     odometry: Mapping[tuple[int, int], tuple[np.ndarray, float]],
     scale_world_kf: Mapping[int, float] | None = None,
 ) -> dict[int, np.ndarray]:
-    """World poses of frames tracked against keyframes, without a jump where the next keyframe starts.
+    """World poses of frames tracked against keyframes, blended between both keyframes of their span.
 
     Attached to its own keyframe k alone (``reexpress_non_keyframes``), the last frames of k's span
     disagree with the first frames of the next keyframe j by whatever the optimisation moved j
     relative to k (covisibility and loop edges): on the 7-Scenes excerpt, jumps of several cm. Here
     each frame is also carried to j through the odometry measurement T_k_j (its pose in j:
-    T_k_j⁻¹ · T_k_frame, in j's units when Sim(3)), and the two poses are blended on SE(3)
-    (``Pose3.slerp``) by the frame's position ``alpha`` = (index - index of k) / (index of j -
-    index of k) in the span, so the keyframe itself keeps its pose and the span ends where j begins.
-    ``frame_index`` / ``kf_frame_index``: sequence indices of the frames / of each keyframe's
-    frame; ``odometry``: {(k, j): (T_k_j, scale_k_j)} (``PoseGraph.odometry``); j is the first
-    keyframe after k that k has an odometry edge to. Frames of a keyframe without one (the last)
-    keep the attached pose. Returns {frame_id: T_world_frame}."""
+    T_k_j⁻¹ · T_k_frame, in j's units when Sim(3)), and the two are blended (``blend_spans``).
+    ``odometry``: {(k, j): (T_k_j, scale_k_j)} (``PoseGraph.odometry``); j is the first keyframe
+    after k that k has an odometry edge to. Frames of a keyframe without one (the last) keep the
+    attached pose. Returns {frame_id: T_world_frame}."""
     attached = reexpress_non_keyframes(frame_refs, T_world_kf, scale_world_kf)
     nxt: dict[int, int] = {}
     for i, j in odometry:
@@ -430,25 +456,15 @@ def blend_between_keyframes(
             if i not in nxt or kf_frame_index[j] < kf_frame_index[nxt[i]]:
                 nxt[i] = j
     via_next: dict[int, tuple[int, np.ndarray]] = {}
-    alphas: dict[int, float] = {}
     for f, (k, T_k_f) in frame_refs.items():
-        k = int(k)
-        j = nxt.get(k)
+        j = nxt.get(int(k))
         if j is None:
             continue
-        a, b = kf_frame_index[k], kf_frame_index[j]
-        alpha = float(np.clip((frame_index[f] - a) / (b - a), 0.0, 1.0))
-        if alpha <= 0.0:
-            continue
-        T_k_j, s_k_j = odometry[(k, j)]
+        T_k_j, s_k_j = odometry[(int(k), j)]
         T_k_f = np.asarray(T_k_f, dtype=np.float64)
         T_j_f = np.eye(4)
         T_j_f[:3, :3] = T_k_j[:3, :3].T @ T_k_f[:3, :3]
         T_j_f[:3, 3] = T_k_j[:3, :3].T @ (T_k_f[:3, 3] - T_k_j[:3, 3]) / s_k_j
         via_next[f] = (j, T_j_f)
-        alphas[f] = alpha
     carried = reexpress_non_keyframes(via_next, T_world_kf, scale_world_kf)
-    out = dict(attached)
-    for f, alpha in alphas.items():
-        out[f] = gtsam.Pose3(attached[f]).slerp(alpha, gtsam.Pose3(carried[f])).matrix()
-    return out
+    return blend_spans(frame_refs, frame_index, kf_frame_index, nxt, attached, carried)

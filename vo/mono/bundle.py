@@ -231,26 +231,13 @@ def spread_corrections(
 
     A frame tracked against keyframe k, re-attached to k's new pose (``world_attached``), ends its
     span with a jump where keyframe k+1 starts: the adjustment moved k+1 relative to k. Each frame
-    is therefore blended on SE(3) (``Pose3.slerp``) between its pose attached to k and its pose
-    before the adjustment (``world_before``) carried along with k+1's correction, by its position
-    ``alpha`` = (index - index of k) / (index of k+1 - index of k) in the span (sequence indices:
+    is therefore blended (``vo.pose_graph.blend_spans``) between its pose attached to k and its pose
+    before the adjustment (``world_before``) carried along with k+1's correction (sequence indices:
     ``frame_index`` per frame, ``kf_frame_index`` per keyframe). Frames of the last keyframe keep
     their attached pose. Returns {frame_id: T_world_frame}."""
-    import gtsam
+    from vo.pose_graph import blend_spans
 
-    out: dict[int, np.ndarray] = {}
-    for f, (k, _) in frame_refs.items():
-        k = int(k)
-        A = np.asarray(world_attached[f], np.float64)
-        nxt = k + 1
-        if nxt not in T_world_kf_after or nxt not in T_world_kf_before or nxt not in kf_frame_index:
-            out[f] = A
-            continue
-        a, b = kf_frame_index[k], kf_frame_index[nxt]
-        alpha = float(np.clip((frame_index[f] - a) / (b - a), 0.0, 1.0)) if b > a else 0.0
-        if alpha <= 0.0:
-            out[f] = A
-            continue
-        B = T_world_kf_after[nxt] @ np.linalg.inv(T_world_kf_before[nxt]) @ np.asarray(world_before[f], np.float64)
-        out[f] = gtsam.Pose3(A).slerp(alpha, gtsam.Pose3(B)).matrix()
-    return out
+    nxt = {k: k + 1 for k in kf_frame_index if k + 1 in T_world_kf_after and k + 1 in T_world_kf_before and k + 1 in kf_frame_index}
+    correction = {j: T_world_kf_after[j] @ np.linalg.inv(T_world_kf_before[j]) for j in nxt.values()}  # once per keyframe
+    carried = {f: correction[nxt[int(k)]] @ np.asarray(world_before[f], np.float64) for f, (k, _) in frame_refs.items() if int(k) in nxt}
+    return blend_spans(frame_refs, frame_index, kf_frame_index, nxt, world_attached, carried)
