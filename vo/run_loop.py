@@ -120,6 +120,7 @@ class VisualOdometry:
         except OSError as exc:
             raise outputs.OutputWriteError(f"{self.out / outputs.TRAJECTORY}: {outputs.describe_os_error(exc)}") from None
         self.frames: list[FrameRecord] = []
+        self._span_records: dict[int, int] = {}  # TrackOutcome.span_id -> index in self.frames (current span)
         self.stats = RunStats()
         self.prev: PreviousFrame | None = None
         self.kf_id: int | None = None  # current keyframe
@@ -167,6 +168,7 @@ class VisualOdometry:
             if c_edge != 1.0:
                 T_prev_new = T_prev_new.copy()
                 T_prev_new[:3, 3] *= c_edge
+            self._close_span(frame.image)
         kf: NewKeyframe = self.keyframes.add(
             frame, depth, T_prev_new, reason, result, mask_cur, self.tracker.keyframe_mover_votes(), net_desc, self.n
         )
@@ -181,6 +183,15 @@ class VisualOdometry:
         if self.live_map is not None:
             self.live_map.keyframe_added(rec.kf_id, self.keyframes)
         return True
+
+    def _close_span(self, image) -> None:
+        """The frames tracked against the current keyframe get the step lengths the tracker makes
+        consistent with the frame ``image`` that ends the span (``span_step_factors``)."""
+        for span_id, c in self.tracker.span_step_factors(image).items():
+            i = self._span_records.get(span_id)
+            if i is not None and self.frames[i].kf_id == self.kf_id:
+                self.frames[i].T_kf_frame[:3, 3] *= c
+        self._span_records = {}
 
     def _rescue_keyframe(self) -> bool:
         """The current frame was lost but the previous one tracked: make the previous frame a
@@ -210,6 +221,7 @@ class VisualOdometry:
             self.K = np.asarray(frame.K, dtype=np.float64)
         status = "ok"
         result = None
+        span_id, became_keyframe = -1, True  # the first frame is a keyframe
         if self.kf_id is None:
             if not self._make_keyframe(frame, depth_sensor, np.eye(4), "first", None, None):
                 raise ValueError(f"{frame.path}: the first frame has too little valid depth to start tracking")
@@ -228,6 +240,7 @@ class VisualOdometry:
                 outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
                 self.frames_since_kf = 1
             T_kf_cur, mask_cur, result = outcome.T_kf_cur, outcome.mask_cur, outcome.result
+            span_id, became_keyframe = outcome.span_id, False
             if self.mono_log is not None:
                 self.mono_log.frame(n, frame, outcome, self.tracker.kf_image)
             reason = self._keyframe_reason(outcome, n)
@@ -238,10 +251,13 @@ class VisualOdometry:
                 if self.cfg.pose != "posenet":
                     self.stats.posenet_fallbacks += 1
             if reason is not None and self._make_keyframe(frame, depth_sensor, T_kf_cur, reason, result, mask_cur):
+                became_keyframe = True
                 if reason == "lost":
                     self.logger.log_event(f"new keyframe {self.kf_id} after tracking loss (frame {n})", level="WARN")
                 T_kf_cur = np.eye(4)
         self._record(frame, T_kf_cur, status, mask_cur)
+        if span_id >= 0 and not became_keyframe:
+            self._span_records[span_id] = len(self.frames) - 1
         self.prev = PreviousFrame(frame, depth_sensor, T_kf_cur, self.kf_id, status, result, mask_cur)
         self.n += 1
 

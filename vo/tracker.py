@@ -47,6 +47,7 @@ class TrackOutcome:
     # geometric model held): the loop makes the previous frame a keyframe and tracks again.
     degraded: bool = False
     keyframe_hint: str | None = None  # the tracker's own reason to make this frame a keyframe (flow: "inliers")
+    span_id: int = -1  # the tracker's tag for this frame in ``span_step_factors`` (-1: none)
 
     @property
     def lost(self) -> bool:
@@ -81,6 +82,11 @@ class TrackerBase:
         """(the depth a new keyframe ``image`` keeps, a factor for its edge's length): here the
         depth as it comes and 1."""
         return depth, 1.0
+
+    def span_step_factors(self, image) -> dict[int, float]:
+        """Factors for the translations of the frames tracked against the keyframe that ends with
+        ``image`` becoming the next one, by ``TrackOutcome.span_id``: here none."""
+        return {}
 
     def keyframe_mover_votes(self) -> np.ndarray | None:
         """Keyframe pixels flagged as movers by at least ``keyframe_mask_vote_fraction`` of the

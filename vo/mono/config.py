@@ -101,6 +101,10 @@ class ScaleConfig:
     min_triangulation_deg: float = 0.5  # points seen under a smaller angle do not vote
     min_points: int = 20
     max_log_spread: float = 0.5  # MAD of log ratios above this: no trustworthy scale (E branch fails)
+    # When a span closes (its last frame becomes a keyframe), the essential-matrix frames before it
+    # get step lengths consistent with that last frame's, through the keyframe points both
+    # triangulated (``scale.span_step_factors``); the keyframe edges are unchanged.
+    span_consistent: bool = True
 
 
 @dataclass

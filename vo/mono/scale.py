@@ -49,9 +49,56 @@ def scale_from_depth(
     pts_kf: np.ndarray, pts_cur: np.ndarray, depth_kf: np.ndarray, T_cur_kf_unit: np.ndarray, K: np.ndarray, cfg: ScaleConfig
 ) -> ScaleEstimate:
     """The step length that makes triangulated depth match the keyframe's DepthNet depth."""
+    return scale_and_depths(pts_kf, pts_cur, depth_kf, T_cur_kf_unit, K, cfg)[0]
+
+
+def scale_and_depths(
+    pts_kf: np.ndarray, pts_cur: np.ndarray, depth_kf: np.ndarray, T_cur_kf_unit: np.ndarray, K: np.ndarray, cfg: ScaleConfig
+) -> tuple[ScaleEstimate, np.ndarray, np.ndarray]:
+    """``scale_from_depth`` plus the unit-baseline triangulated depths and which of them voted."""
     z, ang = triangulate(pts_kf, pts_cur, T_cur_kf_unit, K)
     ok = np.isfinite(z) & (z > 0) & (ang >= cfg.min_triangulation_deg) & np.isfinite(depth_kf) & (depth_kf > 0)
-    return robust_ratio(depth_kf, z, ok, cfg)
+    return robust_ratio(depth_kf, z, ok, cfg), z, ok
+
+
+@dataclass
+class SpanFrame:
+    """An essential-matrix frame of a keyframe span: the keyframe pixels (as sorted keys) it
+    triangulated under enough angle, their unit-baseline depths (log) and its step length."""
+
+    keys: np.ndarray  # int64, sorted, unique
+    log_z: np.ndarray
+    scale: float  # |t| in keyframe depth units, as tracked
+
+    @classmethod
+    def of(cls, pts_kf: np.ndarray, z: np.ndarray, ok: np.ndarray, width: int, scale: float) -> "SpanFrame":
+        uv = np.rint(pts_kf[ok]).astype(np.int64)
+        keys = uv[:, 1] * int(width) + uv[:, 0]
+        keys, first = np.unique(keys, return_index=True)
+        return cls(keys, np.log(z[ok][first]), float(scale))
+
+
+def span_step_factors(final: SpanFrame, earlier: list[SpanFrame], min_points: int) -> list[float | None]:
+    """Per earlier frame of a span, the factor that makes its step length consistent with the
+    span's last frame (None: too few common points).
+
+    Each frame's length is its own ratio median(d / z_tri) over the points it triangulates under
+    enough angle, and which points those are grows with the baseline: the first frames after a
+    keyframe see only the near ones. With a network whose depth is flatter than the scene the
+    median moves with them (KITTI 07, adapted models: frames in the middle of a span 1.2-1.9x as far
+    from the keyframe as the ground truth, after one global scale, the span's last frame 1.0-1.1x,
+    directions within 1-3 deg). The same keyframe point triangulated from two frames gives their
+    baselines' ratio with no network depth in it (z_tri = Z / |t|), so |t_i| = |t_f| * median(z_f
+    / z_i) over their common points, f the last frame — whose length, the keyframe edge, stays."""
+    out: list[float | None] = []
+    for f in earlier:
+        _, ia, ib = np.intersect1d(final.keys, f.keys, assume_unique=True, return_indices=True)
+        if len(ia) < min_points or not (f.scale > 0):
+            out.append(None)
+            continue
+        length = final.scale * float(np.exp(np.median(final.log_z[ia] - f.log_z[ib])))
+        out.append(length / f.scale)
+    return out
 
 
 def robust_ratio(num: np.ndarray, den: np.ndarray, ok: np.ndarray, cfg: ScaleConfig) -> ScaleEstimate:

@@ -23,6 +23,12 @@ current keyframe (which has DepthNet depth):
 Keyframes: each joins ``tracks`` (``vo.mono.tracks``; points carried from the previous keyframe by
 the flow that tracked it), which the loop bundle-adjusts at the end of the run (``vo.mono.bundle``).
 
+Spans: when a frame becomes the next keyframe, ``span_step_factors`` gives the loop a factor for
+each essential-matrix frame tracked before it against the same keyframe, which makes its step
+length consistent with the new keyframe's through the keyframe points both triangulated
+(``scale.span_step_factors``; ``ScaleConfig.span_consistent``). The loop applies them to its frame
+records, so they reach the final trajectory; the keyframe edges are not touched.
+
 Keyframe depth: the loop passes each new keyframe's DepthNet depth through ``keyframe_depth``,
 which linearises it with the run's depth exponent (``vo.mono.depth_calibration``: a weakly trained
 DepthNet compresses depth, and the essential-matrix frames' triangulations measure by how much).
@@ -48,7 +54,7 @@ from vo.mono.depth_calibration import DepthExponent, inverse_depth_unit_baseline
 from vo.mono.correspondences import FlowChain, Matches, refine_klt, sample_matches
 from vo.mono.motion import MotionEstimate, essential_motion, pnp_motion, rotation_from_bearings, to_T, translation_given_rotation
 from vo.mono.movers import carry_mask, clean_mask, flow_disagreement
-from vo.mono.scale import keyframe_depth_correction, scale_from_depth
+from vo.mono.scale import SpanFrame, keyframe_depth_correction, scale_and_depths, span_step_factors
 from vo.mono.tracks import KeyframeTracks
 from vo.tracker import TrackerBase, TrackOutcome, _maybe
 
@@ -93,6 +99,7 @@ class _Choice:
     scale: float = float("nan")
     spread: float = float("nan")
     parallax: float = float("nan")
+    span: SpanFrame | None = None  # an essential-matrix frame's points, for the span's step lengths
 
 
 @dataclass
@@ -105,6 +112,7 @@ class _Tracked:
     triangulated: bool  # essential matrix (depth from the two views) vs PnP (depth from the keyframe)
     flow: np.ndarray | None = None  # dense flow keyframe -> this frame, and where it is valid (for the tracks)
     valid: np.ndarray | None = None
+    span_id: int = -1  # its entry in FlowTracker._span (essential-matrix frames)
 
 
 class FlowTracker(TrackerBase):
@@ -118,6 +126,8 @@ class FlowTracker(TrackerBase):
         # (a rescue makes the one before the last)
         self._geometry: list[_Tracked] = []
         self.calibration = DepthExponent(self.mono.calibration)
+        self._span: dict[int, SpanFrame] = {}  # the span's essential-matrix frames by span_id
+        self._span_counter = 0
         self.kf_exponent = 1.0  # the depth exponent the current keyframe's depth was linearised with
         self._next_exponent = 1.0
         # points followed over keyframes for the final bundle adjustment (vo.mono.bundle)
@@ -156,6 +166,7 @@ class FlowTracker(TrackerBase):
         self.kf_checks = 0
         self.consecutive_lost = 0
         self._geometry = []
+        self._span = {}
         self.chain.reset(image)
         if kf_id is not None and self.tracks is not None:
             flow, valid, prev_exclude = link if link is not None else (None, None, None)
@@ -185,6 +196,19 @@ class FlowTracker(TrackerBase):
         if c_depth != 1.0:
             depth = depth * np.float32(c_depth)
         return depth, c_edge
+
+    def span_step_factors(self, image) -> dict[int, float]:
+        """{span_id: factor} for the translations of this span's essential-matrix frames before
+        ``image``, the frame that becomes the next keyframe (``scale.span_step_factors``;
+        ``ScaleConfig.span_consistent``). Empty when ``image`` was not tracked by the essential
+        matrix (its length is then not from the same triangulations)."""
+        g = next((g for g in self._geometry if g.image is image), None)
+        if g is None or g.span_id not in self._span:
+            return {}
+        final = self._span[g.span_id]
+        earlier = [(k, f) for k, f in self._span.items() if k < g.span_id]
+        factors = span_step_factors(final, [f for _, f in earlier], self.mono.scale.min_points)
+        return {k: c for (k, _), c in zip(earlier, factors) if c is not None}
 
     def _exclude(self) -> np.ndarray | None:
         votes = self.keyframe_mover_votes()
@@ -230,11 +254,12 @@ class FlowTracker(TrackerBase):
             e = essential_motion(m.pts_kf, m.pts_cur, self.K, mc)
             if e is not None and e.parallax_px >= mc.min_parallax_px and e.inlier_ratio >= mc.min_essential_inlier_ratio:
                 inl = e.inliers
-                s = scale_from_depth(m.pts_kf[inl], m.pts_cur[inl], m.depth_kf[inl], e.T_cur_kf, self.K, sc)
+                s, z, ok = scale_and_depths(m.pts_kf[inl], m.pts_cur[inl], m.depth_kf[inl], e.T_cur_kf, self.K, sc)
                 if s.valid:
                     T = to_T(e.T_cur_kf[:3, :3], s.scale * e.T_cur_kf[:3, 3])
                     if self._plausible(invert_se3(T)):
-                        return _Choice("essential", T, e, s.scale, s.spread, e.parallax_px), "ok"
+                        span = SpanFrame.of(m.pts_kf[inl], z, ok, self.kf_depth.shape[1], s.scale) if sc.span_consistent else None
+                        return _Choice("essential", T, e, s.scale, s.spread, e.parallax_px, span), "ok"
         if mc.policy != "essential_only":
             if e is not None and e.parallax_px >= mc.min_rotation_parallax_px and e.inlier_ratio >= mc.min_essential_inlier_ratio:
                 inl = e.inliers
@@ -310,9 +335,15 @@ class FlowTracker(TrackerBase):
 
         if choice is not None:
             inl = m.subset(choice.est.inliers)
+            span_id = -1
             if choice.model == "essential":
                 self._measure_exponent(inl, choice.T_cur_kf)
-            self._geometry = [*self._geometry[-1:], _Tracked(image, inl, choice.T_cur_kf, choice.model == "essential", flow, valid)]
+                if choice.span is not None:
+                    span_id = self._span_counter
+                    self._span_counter += 1
+                    self._span[span_id] = choice.span
+            self._geometry = [*self._geometry[-1:], _Tracked(image, inl, choice.T_cur_kf, choice.model == "essential", flow, valid,
+                                                             span_id=span_id)]
             T_kf_cur = invert_se3(choice.T_cur_kf)
             out = FlowTrackOutcome(
                 T_kf_cur, "ok", choice.model, self._result(T_kf_cur, choice.est, valid_ratio, len(m)), 1,
@@ -322,6 +353,7 @@ class FlowTracker(TrackerBase):
             if (choice.model == "essential" and choice.est.inlier_ratio < self.mono.keyframe_min_inlier_ratio
                     and choice.parallax >= self.mono.keyframe_min_parallax_px):
                 out.keyframe_hint = "inliers"
+            out.span_id = span_id
             if self.mono.refine:
                 self._refine(out, image, timer)
             self.consecutive_lost = 0

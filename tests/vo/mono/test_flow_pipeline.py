@@ -95,3 +95,21 @@ def test_flow_mode_bundle_adjusts_the_keyframes(run):
     assert ba["reason"] == "ok" if ba["applied"] else ba["reason"] in ("too_few_landmarks", "too_few_keyframes", "no_improvement")
     assert "bundle_adjustment" in result.metrics["timings_ms"]
     assert result.metrics["keyframes"] >= 2  # a keyframe at least every keyframes.max_frames (FLOW_DEFAULTS: 10) of 16 frames
+
+
+def test_span_lengths_change_frames_between_keyframes_only(run, tmp_path):
+    """``mono.scale.span_consistent`` rescales the steps of frames inside a keyframe span
+    (``vo.mono.scale.span_step_factors``); the keyframes, and so the graph, stay as they are."""
+    from sequences.trajectory import read_trajectory
+
+    result, out = run
+    cfg = load_config(VOConfig, out / "config.yaml")
+    cfg = apply_overrides(cfg, {"mono.scale.span_consistent": False, "mono.overlay_frames": 0})
+    seq_dir = out.parent / "seq"
+    off = run_vo(open_sequence(seq_dir, load_depth=False), cfg, tmp_path / "off", progress=False)
+    kf_on, kf_off = read_trajectory(out / "keyframes.txt"), read_trajectory(tmp_path / "off" / "keyframes.txt")
+    np.testing.assert_allclose(kf_on.T_world_cam, kf_off.T_world_cam, atol=1e-9)
+    is_kf = np.isin(np.round(result.trajectory.timestamps, 6), np.round(kf_on.timestamps, 6))
+    moved = np.linalg.norm(result.trajectory.positions - off.trajectory.positions, axis=1)
+    assert np.all(moved[is_kf] < 1e-9)
+    assert moved[~is_kf].max() > 1e-6  # some span had essential-matrix frames to make consistent

@@ -138,3 +138,40 @@ def test_rotation_from_bearings_exact_for_pure_rotation(sc):
     p1 = p1.copy()
     p1[:30] += 25.0
     assert np.allclose(rotation_from_bearings(p0, p1, sc.K), T[:3, :3], atol=1e-4)
+
+
+def _span_frame(sc, T_cur_kf, uv, Z, d_net, cfg):
+    """The E-branch quantities of one frame of a span: (its own scale estimate, its SpanFrame)."""
+    from vo.mono.scale import SpanFrame, scale_and_depths
+
+    X = np.linalg.solve(sc.K, np.concatenate([uv, np.ones((len(uv), 1))], 1).T).T * Z[:, None]
+    p1 = _project(X @ T_cur_kf[:3, :3].T + T_cur_kf[:3, 3], sc.K)
+    e = essential_motion(uv, p1, sc.K, MotionConfig())
+    inl = e.inliers
+    s, z, ok = scale_and_depths(uv[inl], p1[inl], d_net[inl], e.T_cur_kf, sc.K, cfg)
+    return s, SpanFrame.of(uv[inl], z, ok, 320, s.scale)
+
+
+def test_span_step_factors_undo_the_flat_depth_bias_of_short_baselines(sc):
+    """A network depth much flatter than the scene (d ~ Z^0.5) and a short first step whose angle
+    test keeps only the near points: the frames' own ratios disagree with the true ratio of their
+    baselines, the span factors restore it (and keep the span's last frame as it is)."""
+    from vo.mono.scale import span_step_factors
+
+    rng = np.random.default_rng(7)
+    uv = np.stack(np.meshgrid(np.arange(8, 312, 6), np.arange(8, 232, 6)), -1).reshape(-1, 2).astype(np.float64)
+    Z = np.exp(rng.uniform(np.log(2.0), np.log(40.0), len(uv)))  # near and far points
+    d_net = 0.2 * Z**0.5
+    cfg = ScaleConfig()
+    short, long_ = sc.pose((0.5, -0.3, 0.2), (0.02, -0.01, 0.25)), sc.pose((1.5, -1.0, 0.6), (0.06, -0.03, 1.0))
+    s1, f1 = _span_frame(sc, short, uv, Z, d_net, cfg)
+    s2, f2 = _span_frame(sc, long_, uv, Z, d_net, cfg)
+    true_ratio = np.linalg.norm(short[:3, 3]) / np.linalg.norm(long_[:3, 3])
+    assert s1.valid and s2.valid
+    assert s1.scale / s2.scale > 1.15 * true_ratio  # the short step's own length is too long
+    (c,) = span_step_factors(f2, [f1], cfg.min_points)
+    assert c is not None
+    assert c * s1.scale / s2.scale == pytest.approx(true_ratio, rel=0.01)
+    # no common points: no factor
+    empty = type(f1)(np.zeros(0, np.int64), np.zeros(0), s1.scale)
+    assert span_step_factors(f2, [empty], cfg.min_points) == [None]
