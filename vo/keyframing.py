@@ -29,7 +29,7 @@ from vo.descriptors import NetworkDescriptors
 from vo.dynamic_mask import dynamic_mask
 from vo.edges import condition_information, relative_depth_scale, sigma_information
 from vo.keyframes import Keyframe, KeyframeStore, median_valid_depth, pack_mask
-from vo.loop_closure import LoopClosureDetector, thumbnail_descriptor
+from vo.loop_closure import CandidateConsistency, LoopClosureDetector, thumbnail_descriptor
 from vo.mono.two_view import FlowAligner
 from vo.pose_graph import PoseGraph
 from vo.poses import ChainedPoses, compose_world, relative_in_units
@@ -63,6 +63,7 @@ class KeyframeGraph:
         self.graph = PoseGraph(cfg.graph) if cfg.edges.use_graph else ChainedPoses()
         self.loop_enabled = cfg.edges.loop_closure and cfg.edges.use_graph
         self.loop_db = LoopClosureDetector(loop_cfg or cfg.loops)
+        self.loop_consistency = CandidateConsistency(self.loop_db.cfg)
         self.net_desc = (
             NetworkDescriptors(self.loop_db, cfg.descriptor.network_calibration_keyframes)
             if cfg.descriptor.kind == "network"
@@ -224,7 +225,10 @@ class KeyframeGraph:
     def _loop_closure(self, kf_id, image, depth, timestamp, net_desc, T_world_new, n: int) -> None:
         e = self.cfg.edges
         desc = self._descriptor(image, net_desc)
-        for cand, sim in self._database.query(desc, kf_id, timestamp):
+        proposed = self._database.query(desc, kf_id, timestamp)
+        verify = self.loop_consistency.filter(proposed)
+        self.loop_stats.not_consistent += len(proposed) - len(verify)
+        for cand, sim in verify:
             self.loop_stats.candidates += 1
             rec = self.store.records[cand]
             img_c, depth_c = self.store.load(cand)

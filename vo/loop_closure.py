@@ -9,6 +9,7 @@ loop verifies each with the frame aligner before it adds a loop factor to the po
 from __future__ import annotations
 
 import dataclasses
+from collections import deque
 
 import cv2
 import numpy as np
@@ -27,6 +28,35 @@ class LoopClosureConfig:
     # proposes old keyframes at every new one, each verified and rejected). 0: the absolute
     # threshold alone.
     neighbour_keyframes: int = 3
+    # ORB-SLAM's temporal consistency: a candidate is verified only when each of the
+    # ``consistent_queries`` keyframes queried before this one had a candidate within
+    # ``consistency_window`` keyframe ids of it (a real revisit persists over consecutive
+    # keyframes; a chance resemblance does not). 0: every candidate is verified. At 1: KITTI 07
+    # 0-159 monocular 53-55 -> 34-35 verified candidates (none accepted either way), the loop
+    # stage 21-22 -> 13-14 ms/frame; 7-Scenes RGB-D the same 2 loops accepted of 5 -> 3 verified
+    # (at 2 one of them was lost). ATEs unchanged.
+    consistent_queries: int = 1
+    consistency_window: int = 2
+
+
+class CandidateConsistency:
+    """The temporal consistency test of ``LoopClosureConfig.consistent_queries``: call ``filter``
+    once per queried keyframe, in order, with its candidates; it returns those to verify."""
+
+    def __init__(self, cfg: LoopClosureConfig):
+        if cfg.consistent_queries < 0 or cfg.consistency_window < 0:
+            raise ValueError(f"consistent_queries and consistency_window must be >= 0, got {cfg.consistent_queries}, {cfg.consistency_window}")
+        self.cfg = cfg
+        self._history: deque[list[int]] = deque(maxlen=max(cfg.consistent_queries, 1))
+
+    def filter(self, candidates: list[tuple[int, float]]) -> list[tuple[int, float]]:
+        n, w = self.cfg.consistent_queries, self.cfg.consistency_window
+        if n == 0:
+            return list(candidates)
+        full = len(self._history) == n
+        passing = [c for c in candidates if full and all(any(abs(int(c[0]) - p) <= w for p in prev) for prev in self._history)]
+        self._history.append([int(c[0]) for c in candidates])
+        return passing
 
 
 class LoopClosureDetector:

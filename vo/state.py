@@ -41,9 +41,10 @@ class PreviousFrame:
 
 @dataclass
 class LoopStats:
-    candidates: int = 0
+    candidates: int = 0  # verified
     accepted: int = 0
     rejected: int = 0
+    not_consistent: int = 0  # proposed but not verified (LoopClosureConfig.consistent_queries)
 
 
 @dataclass

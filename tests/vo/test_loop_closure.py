@@ -157,3 +157,21 @@ def test_fallback_descriptor_ranks_same_place_above_distant_on_7scenes(kitchen):
     precision = float(np.mean(hits))
     assert len(hits) > 300
     assert precision > 0.7 and precision > 3 * float(np.mean(chance))
+
+
+def test_candidates_are_verified_only_when_the_previous_query_had_one_nearby():
+    """ORB-SLAM's temporal consistency (``consistent_queries``): a revisit that persists over
+    consecutive keyframes passes from its second keyframe on; a one-off resemblance never does."""
+    from vo.loop_closure import CandidateConsistency, LoopClosureConfig
+
+    f = CandidateConsistency(LoopClosureConfig(consistent_queries=1, consistency_window=2))
+    assert f.filter([(5, 0.9)]) == []  # nothing before it
+    assert f.filter([(6, 0.8), (40, 0.7)]) == [(6, 0.8)]  # 6 is within 2 of 5; 40 is new
+    assert f.filter([(20, 0.9)]) == []  # far from 6 and 40
+    assert f.filter([(9, 0.9)]) == []  # the history is the last query only: 20
+    two = CandidateConsistency(LoopClosureConfig(consistent_queries=2, consistency_window=2))
+    assert [two.filter([(k, 0.9)]) for k in (10, 11, 12, 30)] == [[], [], [(12, 0.9)], []]
+    off = CandidateConsistency(LoopClosureConfig(consistent_queries=0))
+    assert off.filter([(3, 0.5)]) == [(3, 0.5)]
+    with pytest.raises(ValueError, match="consistent_queries"):
+        CandidateConsistency(LoopClosureConfig(consistent_queries=-1))
