@@ -191,6 +191,8 @@ class VisualOdometry:
             i = self._span_records.get(span_id)
             if i is not None and self.frames[i].kf_id == self.kf_id:
                 self.frames[i].T_kf_frame[:3, 3] *= c
+                if self.mono_log is not None:
+                    self.mono_log.span_factor(i, c)  # self.frames[i] is the i-th frame processed
         self._span_records = {}
 
     def _rescue_keyframe(self) -> bool:

@@ -1,7 +1,8 @@
 """Per-frame record of the flow tracker for metrics.json and rerun, and the mask overlay images.
 
 ``MonoRecorder.frame(n, frame, outcome)`` keeps each frame's chosen motion model and step scale
-(``FlowTrackOutcome.record``), logs them to rerun as scalars under ``mono/`` (when logging), and for
+(``FlowTrackOutcome.record``; ``span_factor``: what its step length was multiplied by when its
+keyframe span closed, None when it was not), logs them to rerun as scalars under ``mono/`` (when logging), and for
 ``MonoConfig.overlay_frames`` frames spread over the run writes ``masks_overlay/<frame>.png``: the
 frame with its flow mover mask (red) and, when a keyframe's depth-consistency mask is known for it,
 the keyframe side by side with the keyframe mover mask (the flow mask voted over its frames).
@@ -45,6 +46,7 @@ class MonoRecorder:
     def __init__(self, out_dir: str | Path, n_frames: int, overlay_frames: int, logger=None):
         self.out = Path(out_dir)
         self.records: list[dict] = []
+        self._by_frame: dict[int, dict] = {}
         self.logger = logger
         k = max(int(overlay_frames), 0)
         # frames spread over the run (not the first: it has no flow); at least 1 apart
@@ -52,8 +54,9 @@ class MonoRecorder:
         self.overlays: list[str] = []
 
     def frame(self, n: int, frame, outcome, kf_image=None) -> None:
-        rec = {"frame": int(n), **outcome.record()}
+        rec = {"frame": int(n), **outcome.record(), "span_factor": None}
         self.records.append(rec)
+        self._by_frame[int(n)] = rec
         lg = self.logger
         if lg is not None and getattr(lg, "enabled", False):
             lg.log_scalars("mono", {"model": _MODEL_ID.get(rec["model"], -1), "scale": rec["scale"],
@@ -61,6 +64,13 @@ class MonoRecorder:
                                     "depth_exponent": rec.get("depth_exponent")})
         if n in self.overlay_at:
             self._overlay(n, frame, outcome, kf_image)
+
+    def span_factor(self, n: int, factor: float) -> None:
+        """Frame ``n``'s step length was multiplied by ``factor`` when its span closed
+        (``vo.mono.scale.span_step_factors``)."""
+        rec = self._by_frame.get(int(n))
+        if rec is not None:
+            rec["span_factor"] = round(float(factor), 5)
 
     def _overlay(self, n, frame, outcome, kf_image) -> None:
         d = self.out / "masks_overlay"

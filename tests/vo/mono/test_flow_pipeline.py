@@ -113,3 +113,10 @@ def test_span_lengths_change_frames_between_keyframes_only(run, tmp_path):
     moved = np.linalg.norm(result.trajectory.positions - off.trajectory.positions, axis=1)
     assert np.all(moved[is_kf] < 1e-9)
     assert moved[~is_kf].max() > 1e-6  # some span had essential-matrix frames to make consistent
+    per = result.metrics["mono"]["per_frame"]
+    factors = {r["frame"]: r["span_factor"] for r in per if r["span_factor"] is not None}
+    assert factors and all(r["model"] == "essential" for r in per if r["frame"] in factors)
+    assert all(r["span_factor"] is None for r in off.metrics["mono"]["per_frame"])
+    # a frame whose step was rescaled moved; one that kept its length (factor 1 or none) did not
+    moved_by_frame = dict(zip(range(len(moved)), moved))
+    assert all(moved_by_frame[f] > 1e-9 for f, c in factors.items() if abs(c - 1) > 1e-3)
