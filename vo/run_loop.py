@@ -223,7 +223,7 @@ class VisualOdometry:
             self.K = np.asarray(frame.K, dtype=np.float64)
         status = "ok"
         result = None
-        span_id, became_keyframe = -1, True  # the first frame is a keyframe
+        span_id = -1
         if self.kf_id is None:
             if not self._make_keyframe(frame, depth_sensor, np.eye(4), "first", None, None):
                 raise ValueError(f"{frame.path}: the first frame has too little valid depth to start tracking")
@@ -242,7 +242,7 @@ class VisualOdometry:
                 outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
                 self.frames_since_kf = 1
             T_kf_cur, mask_cur, result = outcome.T_kf_cur, outcome.mask_cur, outcome.result
-            span_id, became_keyframe = outcome.span_id, False
+            span_id = outcome.span_id
             if self.mono_log is not None:
                 self.mono_log.frame(n, frame, outcome, self.tracker.kf_image)
             reason = self._keyframe_reason(outcome, n)
@@ -253,12 +253,11 @@ class VisualOdometry:
                 if self.cfg.pose != "posenet":
                     self.stats.posenet_fallbacks += 1
             if reason is not None and self._make_keyframe(frame, depth_sensor, T_kf_cur, reason, result, mask_cur):
-                became_keyframe = True
                 if reason == "lost":
                     self.logger.log_event(f"new keyframe {self.kf_id} after tracking loss (frame {n})", level="WARN")
                 T_kf_cur = np.eye(4)
         self._record(frame, T_kf_cur, status, mask_cur)
-        if span_id >= 0 and not became_keyframe:
+        if span_id >= 0 and self.frames_since_kf > 0:  # 0: the frame became the keyframe and ends no span
             self._span_records[span_id] = len(self.frames) - 1
         self.prev = PreviousFrame(frame, depth_sensor, T_kf_cur, self.kf_id, status, result, mask_cur)
         self.n += 1

@@ -103,7 +103,9 @@ class ScaleConfig:
     max_log_spread: float = 0.5  # MAD of log ratios above this: no trustworthy scale (E branch fails)
     # When a span closes (its last frame becomes a keyframe), the essential-matrix frames before it
     # get step lengths consistent with that last frame's, through the keyframe points both
-    # triangulated (``scale.span_step_factors``); the keyframe edges are unchanged.
+    # triangulated (``scale.span_step_factors``); the keyframe edges are unchanged. Tuning slices
+    # (adapted models): KITTI 07 0-79 0.138 / 0.168 / 0.149 -> 0.090 / 0.126 / 0.106 m, 7-Scenes
+    # 0-199 3.04 / 2.93 -> 3.05 / 2.94 cm.
     span_consistent: bool = True
 
 
