@@ -6,22 +6,31 @@ SC-Depth V1 (self-supervised; no teacher model exists here) DepthNet + PoseNet (
 - the real excerpts in ../shared/data: 7-Scenes redkitchen frames 0-399 ONLY (400-499 stay held out
   for `scvo eval-depth ... --frames 400:500`), KITTI 07 0-159 and DAVIS lady-running (intrinsics
   guessed from a 60 deg field of view: the clip states none).
+or, with ``--mode v3``, SC-DepthV3 (photometric, geometry consistency, the teacher's normal, ranking
+and relative-normal losses) on the synthetic sequences alone, whose simulated single-image teacher
+(``scvo synth``'s pseudo_depth/: per-frame scale and shift, gamma, smooth distortion, soft edges)
+stands in for the LeReS teacher that cannot be downloaded here.
 Then the weights are stored as a compact inference checkpoint (int8 per-channel by default: the
 ResNet-18 pair is 26.8 M parameters, 54 MB in float16, 27 MB in int8; the size budget is 30 MB).
 
-What shipped was made in two stages on the 2-core CI VM (shared with ~7 other jobs: 10-17 s per
-iteration, so only a few hundred iterations fitted in an hour):
+What ships was made in three stages on 2-core CPU VMs. Stages 1-2 (V1, the CI VM shared with ~7
+other jobs: 10-17 s per iteration, so only a few hundred iterations fitted in an hour):
     python benches/train_default_model.py --work W --threads 1 --iterations 100            # batch 4, lr 1e-4
     python benches/train_default_model.py --work W --threads 1 --run default_b --minutes 25 \\
-        --batch-size 2 --lr 2e-4 --init W/default/last.ckpt --install                      # batch 2, lr 2e-4
-A third stage was tried (not shipped): from the shipped weights, references two frames away and
-every second 7-Scenes frame (~4 px of parallax at 160x128 where one frame gives ~1 px), one job at a
-time on a 2-core AMD EPYC VM (~3 s per iteration):
-    python benches/train_default_model.py --work W --run default_c --minutes 50 --seed 1 \\
-        --frame-skip 2 --stride-7scenes 2 --init depth/weights/scvo_default.ckpt
-After 500 iterations (24 min) 7-Scenes 400-499 AbsRel was 0.3715 (shipped: 0.3776), the loss had
-fallen 6 % and the smoothness term sat at ~1e-6 (flat depth, as before), so it was stopped: V1
-without a teacher or an ImageNet encoder did not leave flat depth in this run.
+        --batch-size 2 --lr 2e-4 --init W/default/last.ckpt                                # batch 2, lr 2e-4
+That V1 model (shipped until stage 3 replaced it) predicted flat depth: a per-frame log-depth
+spread of 0.003 on 7-Scenes frames 400-499 with no correlation to the truth (-0.06). A V1 stage
+with more parallax did not change that (from those weights, references two frames away and every
+second 7-Scenes frame, 500 iterations in 24 min: AbsRel 0.3715 against 0.3776, smoothness ~1e-6;
+``--run default_c --minutes 50 --seed 1 --frame-skip 2 --stride-7scenes 2``). Stage 3 (SC-DepthV3 on
+the ten synthetic sequences with their simulated teacher, one job at a time on a 2-core AMD EPYC
+VM, ~2.4 s per iteration, 1002 iterations in 40 min; the ranking loss fell from 0.69 to 0.26 within
+200 iterations, 0.09 at the end):
+    python benches/train_default_model.py --work W --mode v3 --run default_v3 --minutes 40 \\
+        --init W/default_b/last.ckpt --install
+On real frames it is no longer flat (7-Scenes 400-499: log-depth spread 0.14, correlation with
+the truth 0.43; AbsRel 0.340 against 0.378), and as the warm start of an 8-minute adaptation it
+halved the KITTI 07 0-159 monocular error (README, *The shipped model*).
 On a GPU the same recipe trains far longer and bigger, e.g.
     .venv/bin/python benches/train_default_model.py --work runs/default --device cuda --size 320x256 \\
         --iterations 100000 --synth 40 --frames 300 --install
@@ -77,20 +86,11 @@ def make_synthetic(work: Path, count: int, frames: int, size: tuple[int, int]) -
 def train_config(args, synth: list[Path]):
     from training.config import resolve_config
 
-    sequences = [str(p) for p in synth] + [
-        # 400-499 held out; a stride > 1 gives the slow hand-held camera the parallax the others have
-        {"path": str(SHARED / "7scenes_redkitchen_0-499"), "options": {"end": 400, "stride": args.stride_7scenes}},
-        str(SHARED / "kitti07_0-159"),
-        {"path": str(SHARED / "davis_lady_running" / "lady-running.mp4"), "options": {"fov_deg": 60.0}},
-    ]
-    return resolve_config(overrides={
+    overrides = {
         "out_dir": str(args.work / args.run),
         "size": args.size,
-        "loss.mode": "v1",
-        "data.sequences": sequences,
         "data.num_workers": args.workers,
         "data.load_depth_gt": False,
-        "data.accept_guessed_intrinsics": True,  # DAVIS states no K: its 60 deg guess is accepted knowingly
         "data.load_masks": False,
         "data.cache_dir": str(args.work / "cache"),
         "data.frame_skip": args.frame_skip,
@@ -103,7 +103,26 @@ def train_config(args, synth: list[Path]):
         "optim.val_every": 0,
         "optim.checkpoint_every": args.checkpoint_every,
         "seed": args.seed,
+    }
+    if args.mode == "v3":  # the synthetic sequences alone: the real excerpts have no teacher here
+        overrides.update({
+            "loss.mode": "v3",
+            "data.sequences": [str(p) for p in synth],
+            "data.pseudo_depth.teacher": "synthetic",  # the generator's simulated single-image depth
+            "data.pseudo_depth.compute_missing": True,
+        })
+        return resolve_config(overrides=overrides)
+    overrides.update({
+        "loss.mode": "v1",
+        "data.sequences": [str(p) for p in synth] + [
+            # 400-499 held out; a stride > 1 gives the slow hand-held camera the parallax the others have
+            {"path": str(SHARED / "7scenes_redkitchen_0-499"), "options": {"end": 400, "stride": args.stride_7scenes}},
+            str(SHARED / "kitti07_0-159"),
+            {"path": str(SHARED / "davis_lady_running" / "lady-running.mp4"), "options": {"fov_deg": 60.0}},
+        ],
+        "data.accept_guessed_intrinsics": True,  # DAVIS states no K: its 60 deg guess is accepted knowingly
     })
+    return resolve_config(overrides=overrides)
 
 
 def main() -> int:
@@ -115,6 +134,9 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=120, help="frames per synthetic sequence (default 120)")
     ap.add_argument("--synth-size", type=parse_size, default=(200, 160), help="synthetic render size (default 200x160)")
     ap.add_argument("--size", type=parse_size, default=(160, 128), help="training size (default 160x128)")
+    ap.add_argument("--mode", choices=("v1", "v3"), default="v1",
+                    help="v1: synthetic + real excerpts, no teacher; v3: the synthetic sequences with their "
+                         "simulated teacher (SC-DepthV3's losses)")
     ap.add_argument("--iterations", type=int, default=100_000, help="iteration cap (default 100000)")
     ap.add_argument("--minutes", type=float, default=None, help="training-time budget (default: none)")
     ap.add_argument("--batch-size", type=int, default=4)
@@ -143,7 +165,8 @@ def main() -> int:
     result = Trainer(cfg, resume=resume).fit(time_budget_s=None if args.minutes is None else args.minutes * 60)
     dst = REPO / "depth" / "weights" / DEFAULT_MODEL_NAME if args.install else args.work / DEFAULT_MODEL_NAME
     export_inference_checkpoint(Path(cfg.out_dir) / "last.ckpt", dst, encoding=args.weights,
-                                metadata={"recipe": "benches/train_default_model.py", "iteration": result.iterations})
+                                metadata={"recipe": f"benches/train_default_model.py --mode {args.mode}",
+                                          "iteration": result.iterations})
     print(f"trained {result.iterations} iterations ({result.wall_s:.0f} s of training, {time.perf_counter() - t0:.0f} s "
           f"in all) -> {dst} ({dst.stat().st_size / 1e6:.1f} MB, {args.weights})")
     return 0

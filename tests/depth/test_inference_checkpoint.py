@@ -122,3 +122,25 @@ def test_shipped_default_model_fits_the_budget_and_runs():
     with torch.no_grad():
         depth = ckpt.depth_net(torch.rand(1, 3, mc.height, mc.width))
     assert depth.shape == (1, 1, mc.height, mc.width) and torch.isfinite(depth).all()
+
+
+def test_shipped_default_model_sees_depth_in_a_real_frame(shared_data):
+    """The warm start must carry depth structure, not a constant: the V1-only model shipped before
+    predicted a log-depth spread of 0.003 on 7-Scenes with no correlation to the truth (-0.06)."""
+    import numpy as np
+
+    from depth.predictor import DepthPredictor
+    from sequences.open import open_sequence
+
+    seq = open_sequence(shared_data / "7scenes_redkitchen_0-499")
+    predictor = DepthPredictor(default_model_path(), device="cpu")
+    spreads, correlations = [], []
+    for i in (400, 450, 499):  # frames the shipped model never trained on
+        frame = seq[i]
+        depth = predictor.predict_depth(frame.image, out_size=(frame.depth.shape[1], frame.depth.shape[0]))[0][0]
+        valid = frame.depth > 0
+        log_pred, log_gt = np.log(depth[valid]), np.log(frame.depth[valid])
+        spreads.append(log_pred.std())
+        correlations.append(np.corrcoef(log_pred, log_gt)[0, 1])
+    assert min(spreads) > 0.03, spreads
+    assert np.mean(correlations) > 0.25, correlations
