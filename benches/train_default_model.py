@@ -30,7 +30,8 @@ VM, ~2.4 s per iteration, 1002 iterations in 40 min; the ranking loss fell from 
         --init W/default_b/last.ckpt --install
 On real frames it is no longer flat (7-Scenes 400-499: log-depth spread 0.14, correlation with
 the truth 0.43; AbsRel 0.340 against 0.378), and as the warm start of an 8-minute adaptation it
-halved the KITTI 07 0-159 monocular error (README, *The shipped model*).
+gave KITTI 07 0-159 0.38-0.63 m monocular ATE against 0.95-1.43 m from the V1 model (in-sample
+adaptation; README, *The shipped model*).
 On a GPU the same recipe trains far longer and bigger, e.g.
     .venv/bin/python benches/train_default_model.py --work runs/default --device cuda --size 320x256 \\
         --iterations 100000 --synth 40 --frames 300 --install
