@@ -9,10 +9,12 @@ ReflectionPad2d layers), as same-run ratios.
 Variants: reference (benches.reference.RefDepthNet / RefPoseNet with the same weights), eager (plain
 eval scvo model), channels_last, fused (conv+BN folded), fused_cl (both: the DepthPredictor default),
 bf16 (fused_cl under bfloat16 autocast: fast only with AMX / AVX512-BF16; not bit-exact), onnxruntime
-(the `scvo export` graph), compile (fused_cl compiled by Inductor with freezing,
+(the `scvo export` graph), openvino / openvino_int8 (``depth.openvino_backend``: OpenVINO's CPU plugin
+in float32, or with the encoders quantised to int8 by NNCF, calibrated here on random frames: speed
+does not depend on the values), compile (fused_cl compiled by Inductor with freezing,
 ``depth.inference_opt.compile_for_inference``; its "1st call s" is the compilation), and predictor
-/ predictor_ort (DepthPredictor end to end on 640x480 uint8 frames: resize in, network, resize out;
-fp32; torch fused_cl / onnxruntime backend).
+/ predictor_ort / predictor_ov_int8 (DepthPredictor end to end on 640x480 uint8 frames: resize in,
+network, resize out; torch fused_cl / onnxruntime float32, openvino int8).
 
 By default all variants are timed round-robin in one process (``--interleave``, on), so that load
 from other processes hits them alike: fair ratios on a shared machine; medians over ``--runs``
@@ -35,9 +37,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-VARIANTS = ("reference", "eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "compile", "predictor",
-            "predictor_ort")
-DEFAULT_VARIANTS = ("reference", "eager", "fused_cl", "compile", "predictor")
+VARIANTS = ("reference", "eager", "channels_last", "fused", "fused_cl", "bf16", "onnxruntime", "openvino", "openvino_int8",
+            "compile", "predictor", "predictor_ort", "predictor_ov_int8")
+DEFAULT_VARIANTS = ("reference", "eager", "fused_cl", "openvino", "openvino_int8", "compile", "predictor")
 
 
 def _rss_mib() -> float:
@@ -86,11 +88,23 @@ def _make_call(net, net_name: str, variant: str, cfg, batch: int, threads: int):
             sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
         feeds = {"image": x.numpy()} if net_name == "depth" else {"img_tgt": x.numpy(), "img_ref": y.numpy()}
         return lambda: sess.run(None, feeds)
-    if variant in ("predictor", "predictor_ort"):
+    if variant in ("openvino", "openvino_int8"):
+        from depth.openvino_backend import OpenVinoNets
+
+        # int8: calibrated on 8 random frames (speed does not depend on the values; the depth
+        # agreement on real frames is tests/depth/test_openvino_backend.py's)
+        cal = torch.rand(8, 3, h, w, generator=gen) if variant == "openvino_int8" else None
+        pair = (net, None) if net_name == "depth" else (DepthNet(cfg).eval(), net)
+        nets = OpenVinoNets(*pair, threads=threads, precision="int8" if cal is not None else "float32", calibration=cal)
+        return (lambda: nets.depth(x)[0]) if net_name == "depth" else (lambda: nets.pose(x, y))
+    if variant in ("predictor", "predictor_ort", "predictor_ov_int8"):
         frames = np.random.default_rng(0).integers(0, 256, (batch, 480, 640, 3), dtype=np.uint8)
-        backend = "onnxruntime" if variant == "predictor_ort" else "torch"
+        backend = {"predictor": "torch", "predictor_ort": "onnxruntime", "predictor_ov_int8": "openvino"}[variant]
+        extra = {"precision": "int8", "calibration": frames} if variant == "predictor_ov_int8" else {}
+        if variant == "predictor_ov_int8" and batch < 2:
+            extra["calibration"] = np.concatenate([frames, frames[:, ::-1]])
         pred = DepthPredictor((net, None) if net_name == "depth" else (DepthNet(cfg), net), device="cpu",
-                              threads=threads, backend=backend)
+                              threads=threads, backend=backend, **extra)
         if net_name == "depth":
             return lambda: pred.predict_depth(frames)
         return lambda: pred.predict_poses(frames, frames[::-1])

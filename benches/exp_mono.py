@@ -124,13 +124,15 @@ def main() -> int:
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE", help="VOConfig override for the scvo rows")
     p.add_argument("--fusion", action="store_true", help="fuse the map (synthetic: movers' share of the map)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--backend", default="torch", help="DepthPredictor backend: torch, onnxruntime, openvino")
+    p.add_argument("--precision", default="float32", help="float32, or int8 (openvino; calibrated on the run's frames)")
     p.add_argument("--out", default="/tmp/exp_mono")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args()
 
     import yaml
 
-    from depth.predictor import DepthPredictor
+    from vo.run_loop import build_predictor
 
     w, h = (int(v) for v in args.size.lower().split("x"))
     name = args.name or Path(args.seq).name
@@ -138,13 +140,15 @@ def main() -> int:
     out.mkdir(parents=True, exist_ok=True)
     sel = {k: v for k, v in (("start", args.start), ("end", args.end)) if v is not None}
     seq = open_sequence(args.seq, size=(w, h), load_depth=False, **sel)
-    predictor = DepthPredictor(args.ckpt, device="cpu", threads=args.threads)
+    net_cfg = apply_overrides(VOConfig(), {"net.checkpoint": str(args.ckpt), "net.device": "cpu", "net.threads": args.threads,
+                                           "net.backend": args.backend, "net.precision": args.precision})
+    predictor = build_predictor(apply_overrides(net_cfg, {"depth": "net", "pose": "flow"}), seq)
     sets = {}
     for s in args.sets:
         k, _, v = s.partition("=")
         sets[k] = yaml.safe_load(v)
     print(f"{name}: {len(seq)} frames {sel or ''} at {w}x{h}, checkpoint {args.ckpt} "
-          f"(model {predictor.size[0]}x{predictor.size[1]}); Sim(3) ATE/RPE (m, deg), 1-frame RPE")
+          f"(model {predictor.size[0]}x{predictor.size[1]}, {args.backend} {args.precision}); Sim(3) ATE/RPE (m, deg), 1-frame RPE")
     rows = []
     for row in args.rows.split(","):
         row = row.strip()

@@ -1,5 +1,6 @@
-"""Inference-only rewrites of the networks: conv+BN fusion and channels-last memory format, and
-(opt-in) Inductor compilation with freezing on top of them.
+"""Inference-only rewrites of the networks: conv+BN fusion, DepthNet's decoder without its upsampled
+maps (``depth.subpixel_decoder``) and channels-last memory format, and (opt-in) Inductor compilation
+with freezing on top of them.
 
 All keep the outputs (to float rounding; pinned by tests/depth/test_inference_opt.py) and work on a
 *new* module, leaving the training model untouched. Measured effect: benches/bench_depth.py.
@@ -46,8 +47,16 @@ def to_channels_last(model: nn.Module) -> nn.Module:
 
 
 def optimize_for_inference(model: nn.Module) -> nn.Module:
-    """The fastest eager rewrite measured on CPU: fused conv+BN, channels-last. A new module."""
-    return to_channels_last(fuse_conv_bn(model))
+    """The fastest eager rewrite measured on CPU: fused conv+BN, a DepthNet's decoder as a
+    ``SubpixelDecoder``, channels-last. A new module."""
+    from depth.depth_net import DepthDecoder
+    from depth.subpixel_decoder import SubpixelDecoder
+
+    model = fuse_conv_bn(model)
+    for m in model.modules():
+        if isinstance(getattr(m, "decoder", None), DepthDecoder):
+            m.decoder = SubpixelDecoder(m.decoder)
+    return to_channels_last(model)
 
 
 class _DepthAndDescriptor(nn.Module):

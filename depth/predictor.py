@@ -31,8 +31,8 @@ from depth.geometry import pose_vec_to_mat, scale_intrinsics
 from depth.inference_opt import compile_for_inference, optimize_for_inference
 from depth.pose_net import PoseNet
 
-PRECISIONS = ("float32", "bfloat16", "float16")
-BACKENDS = ("torch", "onnxruntime")
+PRECISIONS = ("float32", "bfloat16", "float16", "int8")
+BACKENDS = ("torch", "onnxruntime", "openvino")
 
 
 @dataclass
@@ -75,8 +75,14 @@ class DepthPredictor:
     benches/bench_depth.py). ``precision``: 'float32' (default, exact), or 'bfloat16' / 'float16'
     autocast (faster on CPUs with AMX/AVX512-BF16 and on GPUs; depth differs by ~0.3 % on average).
     ``batch_size`` bounds how many frames go through the network at once. ``backend``: 'torch'
-    (default) or 'onnxruntime' (CPU, float32; the nets are exported when the predictor is built,
-    which takes seconds; needs ``pip install 'scvo[export]'``). On shared cores set
+    (default), 'onnxruntime' (CPU, float32; the nets are exported when the predictor is built,
+    which takes seconds; needs ``pip install 'scvo[export]'``) or 'openvino' (CPU; needs ``pip
+    install 'scvo[openvino]'``; ``depth.openvino_backend``): float32, or ``precision='int8'``, the
+    convolutions that read encoder features quantised after training with ``calibration`` frames (a
+    few frames of the sequence to run, in any form ``predict`` takes; quantising takes ~10 s):
+    measured 0.39-0.40x the plain reference's time for DepthNet + PoseNet at 320x256 (0.42-0.45x
+    end to end from 640x480 frames) with depth within 0.1 % of float32 (benches/bench_depth.py,
+    tests/depth/test_openvino_backend.py). On shared cores set
     ``OMP_WAIT_POLICY=PASSIVE`` before torch is imported: spinning OpenMP threads made torch 3-8x
     slower under load, and with PASSIVE the torch default beat onnxruntime (benches/bench_depth.py).
     ``compile=True`` (torch backend, with ``optimize``) also compiles both networks with Inductor
@@ -98,6 +104,7 @@ class DepthPredictor:
         batch_size: int = 8,
         backend: str = "torch",
         compile: bool = False,
+        calibration=None,
     ):
         if threads is not None:
             if int(threads) < 1:
@@ -114,6 +121,12 @@ class DepthPredictor:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         if backend == "onnxruntime" and (self.device.type != "cpu" or precision != "float32"):
             raise ValueError("backend='onnxruntime' runs on device='cpu' in precision='float32'")
+        if backend == "openvino" and (self.device.type != "cpu" or precision not in ("float32", "int8")):
+            raise ValueError("backend='openvino' runs on device='cpu' in precision='float32' or 'int8'")
+        if precision == "int8" and backend != "openvino":
+            raise ValueError("precision='int8' needs backend='openvino'")
+        if calibration is not None and precision != "int8":
+            raise ValueError("calibration frames are for precision='int8' only")
         self.precision = precision
         self.batch_size = int(batch_size)
         self.optimize = bool(optimize) and backend == "torch"
@@ -144,6 +157,13 @@ class DepthPredictor:
             from depth.onnx_backend import OnnxRuntimeNets
 
             self._ort = OnnxRuntimeNets(depth_net, pose_net, threads)
+            self.depth_net = self.pose_net = None
+        elif backend == "openvino":
+            from depth.openvino_backend import OpenVinoNets
+
+            if calibration is not None:
+                calibration = self._to_model_input(self._to_batch(calibration, "calibration"))
+            self._ort = OpenVinoNets(depth_net, pose_net, threads, precision, calibration)
             self.depth_net = self.pose_net = None
         else:
             self.depth_net = self._prepare(depth_net)

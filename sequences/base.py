@@ -469,6 +469,14 @@ class Sequence:
             path=index.images.path(j),
         )
 
+    def spread_images(self, n: int) -> np.ndarray:
+        """(m, H, W, 3) uint8 RGB of m = min(n, len) frames spread evenly from the first to the last
+        (e.g. what int8 quantisation calibrates on: ``vo.config.NetModeConfig.precision``)."""
+        if int(n) < 1:
+            raise ValueError(f"spread_images needs n >= 1, got {n!r}")
+        idx = np.unique(np.linspace(0, len(self) - 1, min(int(n), len(self))).round().astype(int))
+        return np.stack([self[int(i)].image for i in idx])
+
     # --- index data (no decoding)
     @property
     def timestamps(self) -> np.ndarray:

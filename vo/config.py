@@ -170,6 +170,12 @@ class NetModeConfig:
     checkpoint: str | None = None
     device: str = "auto"  # "auto": CUDA when available, else CPU (as every scvo command)
     threads: int | None = None  # torch threads (None: torch's default)
+    # depth.DepthPredictor's backend and precision: "openvino" + "int8" quantises the convolutions
+    # that read encoder features, calibrated on ``calibration_frames`` frames spread over the sequence (read once at the start;
+    # DepthNet + PoseNet 0.39-0.40x the plain reference's time, depth within 0.1 %: benches/bench_depth.py)
+    backend: Literal["torch", "onnxruntime", "openvino"] = "torch"
+    precision: Literal["float32", "bfloat16", "float16", "int8"] = "float32"
+    calibration_frames: int = 24
 
 
 @dataclass

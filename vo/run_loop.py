@@ -85,7 +85,7 @@ class VisualOdometry:
         cfg = resolve_for(sequence, cfg, predictor, user_set)
         if cfg.needs_network and predictor is None:
             raise ValueError("this configuration needs a DepthPredictor (monocular mode needs --checkpoint)")
-        if cfg.needs_network and cfg.pose in ("posenet", "both") and getattr(predictor, "pose_net", None) is None:
+        if cfg.needs_network and cfg.pose in ("posenet", "both") and not getattr(predictor, "has_pose", False):
             raise ValueError(f"pose '{cfg.pose}' needs a checkpoint with a PoseNet")
         self.seq = sequence
         self.cfg = cfg
@@ -233,7 +233,7 @@ class VisualOdometry:
             if self.predictor is not None and self.cfg.pose in ("posenet", "both"):
                 with self.timer.stage("posenet"):
                     T_prev_cur_pn = self.predictor.predict_pose(image, self.prev.frame.image)
-            elif self.cfg.pose == "flow" and getattr(self.predictor, "pose_net", None) is not None:
+            elif self.cfg.pose == "flow" and getattr(self.predictor, "has_pose", False):
                 T_prev_cur_pn = self._posenet_on_demand(image, self.prev.frame.image)  # a fallback only
             outcome = self.tracker.track(image, depth_sensor, T_prev_cur_pn, timer=self.timer)
             self.frames_since_kf += 1
@@ -473,14 +473,24 @@ def check_intrinsics(sequence, accept_guessed: bool = False) -> None:
     require_stated_intrinsics(sequence, accept_guessed, "the VO")
 
 
-def build_predictor(cfg: VOConfig):
-    """A DepthPredictor for ``cfg.net.checkpoint`` (None when the configuration needs no network)."""
+def build_predictor(cfg: VOConfig, sequence=None):
+    """A DepthPredictor for ``cfg.net.checkpoint`` (None when the configuration needs no network).
+    ``sequence`` gives the calibration frames of ``cfg.net.precision='int8'``."""
     if not cfg.needs_network:
         return None
     from depth.predictor import DepthPredictor
 
     cfg.check()  # without a checkpoint: the "needs --checkpoint" error
-    return DepthPredictor(cfg.net.checkpoint, device=cfg.net.device, threads=cfg.net.threads)
+    net = cfg.net
+    calibration = None
+    if net.precision == "int8":
+        if sequence is None:
+            raise ValueError("net.precision='int8' calibrates on the sequence's frames: pass the sequence")
+        if net.calibration_frames < 2:
+            raise ValueError(f"net.calibration_frames must be >= 2, got {net.calibration_frames}")
+        calibration = sequence.spread_images(net.calibration_frames)
+    return DepthPredictor(net.checkpoint, device=net.device, threads=net.threads, backend=net.backend,
+                          precision=net.precision, calibration=calibration)
 
 
 def run_vo(
@@ -513,7 +523,7 @@ def run_vo(
     if cfg.max_frames is not None and cfg.max_frames < len(sequence):
         sequence = sequence[: cfg.max_frames]
     if predictor is None:
-        predictor = build_predictor(cfg)
+        predictor = build_predictor(cfg, sequence)
     vo = VisualOdometry(sequence, cfg, out_dir, predictor, rerun, progress, user_set=user_set, overwrite=overwrite)
     interrupted = False
     stop = DeferredInterrupt()  # Ctrl-C / SIGTERM stop at the next frame boundary (state stays consistent)

@@ -36,8 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=4, metavar="N", help="frames per network call (default 4)")
     parser.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto (default auto)")
     parser.add_argument("--threads", type=int, metavar="N", help="torch CPU threads (default: torch's)")
-    parser.add_argument("--precision", choices=("float32", "bfloat16", "float16"), default="float32",
-                        help="inference precision (default float32; bfloat16 is faster on recent CPUs)")
+    parser.add_argument("--precision", choices=("float32", "bfloat16", "float16", "int8"), default="float32",
+                        help="inference precision (default float32; bfloat16 is faster on recent CPUs; int8 needs "
+                             "--backend openvino and calibrates on 24 frames spread over the selection)")
+    parser.add_argument("--backend", choices=("torch", "onnxruntime", "openvino"), default="torch",
+                        help="inference backend (default torch; openvino: pip install 'scvo[openvino]')")
     parser.add_argument("--overwrite", action="store_true", help="recompute frames already in OUT")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -98,7 +101,9 @@ def run(args: argparse.Namespace) -> int:
     # every RGB frame gets a depth map, with or without a sensor depth to associate with
     options = {"load_depth": False, **sequence_options(args), **frame_slice}
     seq = open_sequence(args.sequence, **options)
-    predictor = DepthPredictor(args.checkpoint, device=args.device, threads=args.threads, precision=args.precision)
+    calibration = seq.spread_images(24) if args.precision == "int8" else None
+    predictor = DepthPredictor(args.checkpoint, device=args.device, threads=args.threads, precision=args.precision,
+                               backend=args.backend, calibration=calibration)
     frame_ids = [seq.frame_id(i) for i in range(len(seq))]
 
     def load_frame(i):
@@ -115,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
             "checkpoint_sha256": file_sha256(args.checkpoint),  # a resume with another model is refused
             "device": str(predictor.device),
             "precision": predictor.precision,
+            "backend": predictor.backend,
             "scvo_version": __version__,
         },
     )

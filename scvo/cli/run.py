@@ -51,6 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="rerun logging: save FILE.rrd | spawn | serve | off (default off)")
     parser.add_argument("--device", help="torch device for the networks: cpu, cuda, auto (default auto)")
     parser.add_argument("--threads", metavar="N", help="torch CPU threads (default: torch's)")
+    parser.add_argument("--backend", choices=("torch", "onnxruntime", "openvino"),
+                        help="inference backend for the networks (default torch; openvino: pip install 'scvo[openvino]')")
+    parser.add_argument("--precision", choices=("float32", "bfloat16", "float16", "int8"),
+                        help="network precision (default float32; int8 with --backend openvino, calibrated on "
+                             "net.calibration_frames frames of the sequence)")
     parser.add_argument("--guess-intrinsics", action="store_true",
                         help="accept intrinsics guessed from a field of view when the sequence states none")
     parser.add_argument("--adapt-minutes", type=float, metavar="M",
@@ -108,6 +113,10 @@ def build_config(args: argparse.Namespace):
         flags["net.device"] = check_device(args.device)
     if args.threads is not None:
         flags["net.threads"] = int_option(args.threads, "--threads")
+    if args.backend is not None:
+        flags["net.backend"] = args.backend
+    if args.precision is not None:
+        flags["net.precision"] = args.precision
     if args.size is not None:
         flags["size"] = list(args.size)
     frames = int_option(args.frames, "--frames")

@@ -48,6 +48,23 @@ def test_writes_a_depth_folder_for_a_slice_of_a_real_sequence(tmp_path, ckpt, sh
     assert (out / "depth" / f"{ids[0]}.png").stat().st_mtime_ns == mtime
 
 
+@pytest.mark.isolated  # int8 builds: tests/conftest.py
+def test_int8_openvino_depth_is_close_to_float32(tmp_path, ckpt, shared_data):
+    pytest.importorskip("openvino")
+    pytest.importorskip("nncf")
+    seq_path = shared_data / SCENE
+    base = ["depth", str(ckpt), str(seq_path), None, "--frames", "0:40:8", "--size", "160x120", "--no-progress"]
+    for name, extra in (("fp32", []), ("int8", ["--backend", "openvino", "--precision", "int8"])):
+        argv = [str(tmp_path / name) if a is None else a for a in base] + extra
+        assert main(argv) == 0
+    info = yaml.safe_load((tmp_path / "int8" / "depth_info.yaml").read_text())
+    assert (info["backend"], info["precision"]) == ("openvino", "int8")
+    for png in (tmp_path / "fp32" / "depth").iterdir():
+        a = read_png16_depth(png, info["png_scale"])
+        b = read_png16_depth(tmp_path / "int8" / "depth" / png.name, info["png_scale"])
+        assert np.mean(np.abs(b - a) / a) < 0.02
+
+
 def test_user_errors_are_one_line(tmp_path, ckpt, shared_data, capsys):
     seq_path = str(shared_data / SCENE)
     cases = [

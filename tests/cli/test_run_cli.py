@@ -114,9 +114,19 @@ def test_open3d_aligner_option(synth, tmp_path, capsys):
         (["--rerun", "save"], "--rerun save needs exactly one FILE"),
         (["--frames", "0"], "--frames: must be at least 1"),
         (["--set", "pose=sideways"], "pose"),
+        (["--checkpoint", "CKPT", "--precision", "int8"], "precision='int8' needs backend='openvino'"),
     ],
 )
 def test_user_errors_are_one_line_exit_2(synth, tmp_path, capsys, extra, message):
+    if "CKPT" in extra:
+        import torch
+
+        from depth import DepthNet, ModelConfig, PoseNet, save_checkpoint
+
+        torch.manual_seed(0)
+        mc = ModelConfig(width=64, height=48, num_scales=1)
+        ckpt = save_checkpoint(tmp_path / "rand.ckpt", DepthNet(mc), PoseNet(mc))
+        extra = [str(ckpt) if a == "CKPT" else a for a in extra]
     rc = main(["run", str(synth), "--out", str(tmp_path / "o"), "--quiet", *extra])
     assert rc == 2
     line = error_line(capsys)

@@ -223,6 +223,38 @@ def test_monocular_mode_runs_end_to_end_with_a_random_checkpoint(synth, tmp_path
     assert load_config(VOConfig, tmp_path / "out" / "config.yaml").net.checkpoint == str(ckpt)
 
 
+@pytest.mark.isolated  # int8 builds: tests/conftest.py
+def test_monocular_mode_with_the_int8_openvino_backend(synth, tmp_path):
+    """net.backend=openvino, net.precision=int8: the predictor calibrates on frames spread over the
+    sequence itself and the run is saved with those settings."""
+    pytest.importorskip("openvino")
+    pytest.importorskip("nncf")
+    import torch
+
+    from depth import ModelConfig
+    from depth.checkpoint import save_checkpoint
+    from depth.depth_net import DepthNet
+    from depth.pose_net import PoseNet
+    torch.manual_seed(0)
+    mc = ModelConfig(width=96, height=64, num_scales=1)
+    ckpt = save_checkpoint(tmp_path / "rand.ckpt", DepthNet(mc), PoseNet(mc))
+    seq = open_sequence(synth, load_depth=False)
+    images = seq.spread_images(4)
+    np.testing.assert_array_equal(images[-1], seq[len(seq) - 1].image)  # first to last
+    assert images.shape == (4, *seq[0].image.shape)
+    with pytest.raises(ValueError, match="calibration_frames must be >= 2"):
+        run_vo(seq, apply_overrides(VOConfig(size=SIZE, max_frames=2), {
+            "net.checkpoint": str(ckpt), "net.backend": "openvino", "net.precision": "int8",
+            "net.calibration_frames": 1}), tmp_path / "bad", progress=False)
+    cfg = apply_overrides(VOConfig(size=SIZE, max_frames=5), {
+        "net.checkpoint": str(ckpt), "net.threads": 2, "net.backend": "openvino", "net.precision": "int8",
+        "net.calibration_frames": 4})
+    result = run_vo(seq, cfg, tmp_path / "out", progress=False)
+    assert result.metrics["frames"] == 5 and np.all(np.isfinite(result.trajectory.T_world_cam))
+    saved = load_config(VOConfig, tmp_path / "out" / "config.yaml").net
+    assert (saved.backend, saved.precision, saved.calibration_frames) == ("openvino", "int8", 4)
+
+
 def test_real_7scenes_slice(shared_data, tmp_path):
     """The first 100 real 7-Scenes frames at 320x256, sensor depth registered to RGB (the full
     500-frame comparison with Open3D's chained odometry is benches/exp_vo.py's)."""
