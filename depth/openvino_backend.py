@@ -23,6 +23,8 @@ The ONNX files live in a temporary folder only while OpenVINO reads them.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import tempfile
 from pathlib import Path
@@ -63,6 +65,13 @@ def _require_nncf():
                           "pip install 'scvo[openvino]'") from None
     logging.getLogger("nncf").setLevel(logging.ERROR)  # its per-op INFO lines and progress bars
     return nncf
+
+
+def _silently(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with stdout / stderr captured: NNCF draws its own progress bars (rich),
+    which no logger level turns off and which would break through ``--quiet``."""
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        return fn(*args, **kwargs)
 
 
 def check_calibration(frames: torch.Tensor | None, height: int, width: int) -> np.ndarray:
@@ -112,8 +121,8 @@ class OpenVinoNets:
             _export_onnx(_DepthAndDescriptor(net), (x,), path, ["image"], ["depth", "descriptor"], cfg)
             model = core.read_model(str(path))
             if nncf is not None:
-                model = nncf.quantize(model, nncf.Dataset([f[None] for f in cal]), subset_size=len(cal),
-                                      ignored_scope=nncf.IgnoredScope(patterns=_DEPTH_FLOAT_NODES, validate=False))
+                model = _silently(nncf.quantize, model, nncf.Dataset([f[None] for f in cal]), subset_size=len(cal),
+                                  ignored_scope=nncf.IgnoredScope(patterns=_DEPTH_FLOAT_NODES, validate=False))
             self._compiled.append(core.compile_model(model, "CPU", config))
             self._depth = self._compiled[-1].create_infer_request()
             if pose_net is not None:
@@ -122,8 +131,8 @@ class OpenVinoNets:
                 model = core.read_model(str(path))
                 if nncf is not None:  # on consecutive pairs of the calibration frames
                     pairs = [{"img_tgt": a[None], "img_ref": b[None]} for a, b in zip(cal[1:], cal[:-1])]
-                    model = nncf.quantize(model, nncf.Dataset(pairs), subset_size=len(pairs),
-                                          ignored_scope=nncf.IgnoredScope(patterns=_POSE_FLOAT_NODES, validate=False))
+                    model = _silently(nncf.quantize, model, nncf.Dataset(pairs), subset_size=len(pairs),
+                                      ignored_scope=nncf.IgnoredScope(patterns=_POSE_FLOAT_NODES, validate=False))
                 self._compiled.append(core.compile_model(model, "CPU", config))
                 self._pose = self._compiled[-1].create_infer_request()
 
