@@ -9,6 +9,8 @@ them alike; medians):
 - ``scvo``: ``Trainer._step`` with the defaults (NCHW, float32, per-sample reduction);
 - ``scvo_cl``: the same with ``optim.channels_last=True`` (what channels-last buys);
 - ``scvo_batch``: ``optim.loss_reduction=batch`` (one objective call for the batch, as sc_depth_pl);
+- ``scvo_upsampled``: the defaults with DepthNet's decoder in its upsample + concatenate + conv3x3
+  form instead of ``depth.upsample_conv``'s transposed conv (same function; what the rewrite buys);
 - ``scvo_bf16``: ``optim.cpu_precision=bfloat16`` (emulated, and slow, on CPUs without AMX / AVX512-BF16);
 - ``reference``: ``benches.reference.ReferenceTrainer`` (separate network calls per frame, per-pair
   warps, plain SSIM, ``torch.optim.Adam`` defaults) starting from the same weights.
@@ -35,6 +37,7 @@ VARIANTS = {
     "scvo": {},
     "scvo_cl": {"optim.channels_last": True},
     "scvo_batch": {"optim.loss_reduction": "batch"},
+    "scvo_upsampled": {},
     "scvo_bf16": {"optim.cpu_precision": "bfloat16"},
     "reference": None,
 }
@@ -57,6 +60,24 @@ def _trainer(seq: Path, tmp: Path, mode: str, name: str, args):
     return Trainer(resolve_config(overrides=over))
 
 
+def _upsampled_decoder_forward(self, features, all_scales=True):
+    """DepthDecoder.forward as the reference decoders write it: nearest 2x upsampling, concatenation
+    with the skip, conv3x3 + ELU (the same function as depth.upsample_conv's)."""
+    import torch
+    import torch.nn.functional as F
+
+    x = features[-1]
+    out = []
+    for i in range(len(self.upconv0) - 1, -1, -1):
+        x = F.interpolate(self.upconv0[i](x), scale_factor=2.0, mode="nearest")
+        if i > 0:
+            x = torch.cat([x, features[i - 1]], dim=1)
+        x = self.upconv1[i](x)
+        if i < self.num_scales and (all_scales or i == 0):
+            out.append(self._head(i, x))
+    return out[::-1]
+
+
 def bench_mode(seq: Path, tmp: Path, mode: str, args) -> dict:
     import torch
 
@@ -68,6 +89,11 @@ def bench_mode(seq: Path, tmp: Path, mode: str, args) -> dict:
         if name == "reference":
             continue
         trainer = _trainer(seq, tmp, mode, name, args)
+        if name == "scvo_upsampled":
+            import types
+
+            decoder = trainer.depth_net.decoder
+            decoder.forward = types.MethodType(_upsampled_decoder_forward, decoder)
         first = first or trainer
 
         def run(batch, t=trainer):

@@ -1,16 +1,10 @@
-"""An inference-only rewrite of DepthNet's decoder with the same outputs and ~22 % fewer
-multiply-adds: each level's "nearest 2x upsampling, concatenation with the skip, conv3x3" becomes a
-stride-2 transposed convolution of the low-resolution map plus the conv3x3 of the skip alone.
-
-Why it is exact: after nearest upsampling u[2r + a] = y[r], so the three rows a 3x3 kernel (rows
-W0, W1, W2) reads around output row 2r + a are (y[r-1], y[r], y[r]) for a = 0 and (y[r], y[r],
-y[r+1]) for a = 1: per output phase a 2x2 kernel on y with rows [W0, W1 + W2] or [W0 + W1, W2],
-likewise for columns, which is a transposed convolution with stride 2 and the 4x4 kernel whose rows
-are [W2, W1 + W2, W0 + W1, W0]. The reflection padding of u by one pixel reads u[-1] = u[1] = y[0]
-and u[2H] = u[2H-2] = y[H-1]: replicate padding of y. The upsampled channels then cost 4/9 of what
-they did and the upsampled map is never written. Measured (320x256, batch 1, 2 threads): DepthNet
-79.6 -> 70.6 ms in torch (fused, channels-last), 53.6 -> 46.8 ms with OpenVINO int8; outputs equal
-to 4e-7 (tests/depth/test_subpixel_decoder.py).
+"""An inference rewrite of DepthNet's decoder with the same outputs: ``DepthDecoder.forward`` already
+computes each level's upsample-concat-conv as a transposed convolution (``depth.upsample_conv``,
+where the derivation is) from the 3x3 weights on every call; here the 4x4 weights are made once,
+as modules (ConvTranspose2d + the skip's Conv2d), which is what the ONNX / OpenVINO export and
+``optimize_for_inference`` take. Measured (320x256, batch 1, 2 threads), against the decoder with
+upsampled maps: DepthNet 79.6 -> 70.6 ms in torch (fused, channels-last), 53.6 -> 46.8 ms with
+OpenVINO int8; outputs equal to 4e-7 (tests/depth/test_subpixel_decoder.py).
 """
 
 from __future__ import annotations
@@ -22,9 +16,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from depth.depth_net import DepthDecoder
+from depth.upsample_conv import deconv_weight
 
-# which rows of the 3x3 kernel add into each row of the equivalent 4x4 transposed-conv kernel
-_ROWS = torch.tensor([[0.0, 0.0, 1.0], [0.0, 1.0, 1.0], [1.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
 
 
 class UpsampleConv(nn.Module):
@@ -40,7 +33,7 @@ class UpsampleConv(nn.Module):
         c_out = w.shape[0]
         # padding=3 on the replicate-padded input: output row o = 2 i' - 3 + k lands on 2r + a
         self.deconv = nn.ConvTranspose2d(c_up, c_out, 4, stride=2, padding=3, bias=False, dtype=w.dtype)
-        self.deconv.weight.data.copy_(torch.einsum("kp,ocpq,lq->cokl", _ROWS.to(w), w_up, _ROWS.to(w)))
+        self.deconv.weight.data.copy_(deconv_weight(w_up))
         self.skip = None
         if w_skip.shape[1] > 0:
             self.skip = nn.Conv2d(w_skip.shape[1], c_out, 3, padding=1, padding_mode="reflect", bias=False, dtype=w.dtype)
@@ -56,8 +49,7 @@ class UpsampleConv(nn.Module):
 
 class SubpixelDecoder(nn.Module):
     """``depth.depth_net.DepthDecoder``'s forward (same outputs to float rounding) with every
-    upsample-concat-conv replaced by an ``UpsampleConv``. Inference only: the training graph keeps
-    the decoder as the paper's."""
+    upsample-concat-conv as an ``UpsampleConv`` whose 4x4 weights are made once. Inference only."""
 
     _head = DepthDecoder._head  # the sigmoid heads, unchanged
 
