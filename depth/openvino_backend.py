@@ -19,6 +19,12 @@ What int8 covers, and why (measured with the shipped model on 7-Scenes frames 40
   (tiny, at 1/32 resolution) stays float32.
 The ONNX files live in a temporary folder only while OpenVINO reads them.
 
+Known issue, cause not found: a process that built int8 networks three times (the test suite did: a
+CLI test and two backend tests) crashed a little later with a segmentation fault in unrelated Python
+code, in every run; float32 OpenVINO builds never did, nor a single int8 build per process
+(``scvo run``, ``scvo depth``). Running NNCF in a child process, static batch-one shapes and
+releasing the OpenVINO objects in order (``close``) did not stop it. The tests that build int8
+networks therefore run each in a fresh interpreter (``@pytest.mark.isolated``, tests/conftest.py).
 """
 
 from __future__ import annotations

@@ -151,19 +151,19 @@ class DepthPredictor:
             raise ValueError("model must hold a DepthNet and a PoseNet (or None)")
         self.model_config: ModelConfig = depth_net.cfg
         self.size = (int(self.model_config.width), int(self.model_config.height))  # (W, H)
-        self._ort = None
+        self._runtime = None
         self.has_pose = pose_net is not None
         if backend == "onnxruntime":
             from depth.onnx_backend import OnnxRuntimeNets
 
-            self._ort = OnnxRuntimeNets(depth_net, pose_net, threads)
+            self._runtime = OnnxRuntimeNets(depth_net, pose_net, threads)
             self.depth_net = self.pose_net = None
         elif backend == "openvino":
             from depth.openvino_backend import OpenVinoNets
 
             if calibration is not None:
                 calibration = self._to_model_input(self._to_batch(calibration, "calibration"))
-            self._ort = OpenVinoNets(depth_net, pose_net, threads, precision, calibration)
+            self._runtime = OpenVinoNets(depth_net, pose_net, threads, precision, calibration)
             self.depth_net = self.pose_net = None
         else:
             self.depth_net = self._prepare(depth_net)
@@ -251,8 +251,8 @@ class DepthPredictor:
 
     def _infer_depth(self, x: torch.Tensor, want_features: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Model-resolution input (B, 3, h, w) -> (depth (B, 1, h, w) float32, pooled descriptor)."""
-        if self._ort is not None:
-            depth, desc = self._ort.depth(x)
+        if self._runtime is not None:
+            depth, desc = self._runtime.depth(x)
             return depth, (desc if want_features else None)
         with self._autocast():
             depth, desc = self.depth_net.depth_and_descriptor(x)
@@ -260,8 +260,8 @@ class DepthPredictor:
 
     def _infer_pose(self, tgt: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
         """Model-resolution pairs -> (B, 6) pose vectors (t, axis-angle) of T_ref_tgt."""
-        if self._ort is not None:
-            return self._ort.pose(tgt, ref)
+        if self._runtime is not None:
+            return self._runtime.pose(tgt, ref)
         with self._autocast():
             return self.pose_net(tgt, ref)
 
@@ -318,8 +318,8 @@ class DepthPredictor:
         out = []
         for sl in self._chunks(x.shape[0]):
             xm = self._to_model_input(x[sl])
-            if self._ort is not None:  # the exported graph computes depth alongside
-                desc = self._ort.depth(xm)[1]
+            if self._runtime is not None:  # the exported graph computes depth alongside
+                desc = self._runtime.depth(xm)[1]
             else:
                 with self._autocast():
                     desc = DepthNet.global_descriptor(self.depth_net.encode(xm))

@@ -22,7 +22,9 @@ from depth.upsample_conv import deconv_weight
 
 class UpsampleConv(nn.Module):
     """ELU(conv3x3_reflect(cat(upsample2_nearest(y), skip))) of one decoder level, computed without
-    the upsampled map. ``conv``: that level's 3x3 reflect-padded conv; ``c_up``: channels of y."""
+    the upsampled map. ``conv``: that level's 3x3 reflect-padded conv; ``c_up``: channels of y.
+    The same arithmetic as ``depth.upsample_conv.upsample_concat_conv``, kept as modules: their ONNX
+    node names (``/decoder/up.N/skip/...``) are what the int8 scopes of ``depth.openvino_backend`` match."""
 
     def __init__(self, conv: nn.Conv2d, c_up: int):
         super().__init__()

@@ -38,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, metavar="N", help="torch CPU threads (default: torch's)")
     parser.add_argument("--precision", choices=("float32", "bfloat16", "float16", "int8"), default="float32",
                         help="inference precision (default float32; bfloat16 is faster on recent CPUs; int8 needs "
-                             "--backend openvino and calibrates on 24 frames spread over the selection)")
+                             "--backend openvino and calibrates on frames spread over the selection, as many as scvo run's "
+                             "net.calibration_frames)")
     parser.add_argument("--backend", choices=("torch", "onnxruntime", "openvino"), default="torch",
                         help="inference backend (default torch; openvino: pip install 'scvo[openvino]')")
     parser.add_argument("--overwrite", action="store_true", help="recompute frames already in OUT")
@@ -101,7 +102,9 @@ def run(args: argparse.Namespace) -> int:
     # every RGB frame gets a depth map, with or without a sensor depth to associate with
     options = {"load_depth": False, **sequence_options(args), **frame_slice}
     seq = open_sequence(args.sequence, **options)
-    calibration = seq.spread_images(24) if args.precision == "int8" else None
+    from vo.config import NetModeConfig  # one source of the calibration count with scvo run
+
+    calibration = seq.spread_images(NetModeConfig().calibration_frames) if args.precision == "int8" else None
     predictor = DepthPredictor(args.checkpoint, device=args.device, threads=args.threads, precision=args.precision,
                                backend=args.backend, calibration=calibration)
     frame_ids = [seq.frame_id(i) for i in range(len(seq))]
