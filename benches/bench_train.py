@@ -15,6 +15,10 @@ them alike; medians):
 - ``reference``: ``benches.reference.ReferenceTrainer`` (separate network calls per frame, per-pair
   warps, plain SSIM, ``torch.optim.Adam`` defaults) starting from the same weights.
 A step is forward, objective, backward and Adam; the batch is loaded (0 workers) before the timer.
+The floor (``--no-floor`` skips it): the step's convolution FLOPs (forward and backward, counted by
+``torch.utils.flop_counter`` on one scvo step) divided by this CPU's float32 matrix-multiply rate
+(2048x2048 sgemm, same threads, measured in the same run) — the time the convolutions alone would
+take at the rate of the best-tuned kernel this CPU runs, as a ratio against the reference step.
 Data: a synthetic sequence written by the synthetic generator (V3 reads its simulated pseudo-depth).
 On a shared machine the absolute times are noisy: read the ratios, and the load average printed.
 """
@@ -135,7 +139,38 @@ def bench_mode(seq: Path, tmp: Path, mode: str, args) -> dict:
                 cpu[name].append(time.process_time() - c0)
         print(f"  {mode} round {k + 1}/{args.warmup + args.steps}: "
               + ", ".join(f"{n} {times[n][-1]:.2f} s" for n in order if times[n]), file=sys.stderr, flush=True)
-    return {"times": times, "cpu": cpu, "load_s": statistics.median(load_s)}
+    out = {"times": times, "cpu": cpu, "load_s": statistics.median(load_s)}
+    if args.floor:
+        out["conv_flops"] = _conv_flops(first, next_batch())
+    return out
+
+
+def _conv_flops(trainer, batch) -> float:
+    """Convolution FLOPs (forward + backward) of one trainer step."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        trainer._step(batch, 0)
+    trainer.iteration += 1
+    return float(sum(v for op, v in counter.get_flop_counts()["Global"].items() if "convolution" in str(op)))
+
+
+def sgemm_gflops(threads: int, n: int = 2048, reps: int = 10) -> float:
+    """float32 n x n matrix-multiply rate (GFLOP/s), best of three timings."""
+    import torch
+
+    torch.set_num_threads(threads)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    for _ in range(3):
+        a @ b
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * n**3 * reps / best / 1e9
 
 
 def main() -> None:
@@ -147,6 +182,8 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=1)
     p.add_argument("--modes", nargs="+", default=["v3"], choices=("v1", "v3"))
     p.add_argument("--variants", nargs="+", default=["scvo", "scvo_cl", "reference"], choices=tuple(VARIANTS))
+    p.add_argument("--no-floor", dest="floor", action="store_false",
+                   help="skip the convolution-FLOP floor (one more step and a matrix-multiply timing)")
     args = p.parse_args()
     from scvo.cli._common import parse_size
     from sequences.synth import SynthConfig, generate_sequence
@@ -161,6 +198,7 @@ def main() -> None:
         generate_sequence(seq, SynthConfig(frames=40, width=int(w * 1.25), height=int(h * 1.25), movers=2, seed=0),
                           progress=False)
         results = {mode: bench_mode(seq, tmp, mode, args) for mode in args.modes}
+    gemm = sgemm_gflops(args.threads) if args.floor else float("nan")
     load1 = os.getloadavg()
     print(f"\nCPU training step, {w}x{h}, batch {args.batch}, {args.threads} threads, median of {args.steps} "
           f"interleaved rounds after {args.warmup} warm-up (os.cpu_count() = {os.cpu_count()}, "
@@ -178,6 +216,11 @@ def main() -> None:
             r, rc = med["scvo"] / med["reference"], cmed["scvo"] / cmed["reference"]
             print(f"{mode.upper()} training step: scvo / reference = {r:.2f} wall, {rc:.2f} CPU time "
                   f"({'meets' if r <= 0.5 else 'misses'} the <= 0.5 target)")
+        if "conv_flops" in res:
+            floor_s = res["conv_flops"] / (gemm * 1e9)
+            rel = f" = {floor_s / med['reference']:.2f}x reference" if "reference" in med else ""
+            print(f"{mode.upper()} floor: {res['conv_flops'] / 1e9:.0f} GFLOP of convolutions (forward + backward) per step at "
+                  f"this CPU's sgemm rate ({gemm:.0f} GFLOP/s, {args.threads} threads) take {floor_s:.2f} s{rel}")
 
 
 if __name__ == "__main__":
