@@ -25,9 +25,10 @@ code, in every run; float32 OpenVINO builds never did, nor a single int8 build p
 (``scvo run``, ``scvo depth``). Running NNCF in a child process, static batch-one shapes and
 releasing the OpenVINO objects in order (``close``) did not stop it. The tests that build int8
 networks therefore run each in a fresh interpreter (``@pytest.mark.isolated``, tests/conftest.py).
-The crash is deterministic (always in the DDP test, on the first Python operation after waiting for
-its child process, the interpreter's state already corrupted), so native code corrupts memory long
-before it is used; OpenVINO's telemetry off does not stop it (README, *Networks*).
+The crash is deterministic: it needs a float32 and an int8 build of one model in one test, then, in a
+later test, a child process exiting while a Python-level SIGCHLD handler is installed (torch's
+DataLoader installs one for good when it first starts workers); with SIGCHLD at its default it does
+not happen. The library at fault is not found (README, *Networks*).
 """
 
 from __future__ import annotations

@@ -21,9 +21,9 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
-# Tests marked ``isolated`` run in a fresh interpreter: building OpenVINO int8 networks several
-# times in one process has crashed the process later (a segmentation fault in unrelated code; see
-# depth/openvino_backend.py). The parent runs the test's node id with pytest in a child and reports
+# Tests marked ``isolated`` run in a fresh interpreter: after OpenVINO float32 and int8 builds in one
+# process, a later child-process exit under a Python SIGCHLD handler (torch's DataLoader installs
+# one) crashes the process (a segmentation fault in unrelated code; see depth/openvino_backend.py). The parent runs the test's node id with pytest in a child and reports
 # the child's result; the child, seeing SCVO_TEST_ISOLATED, runs the test itself.
 _ISOLATED_ENV = "SCVO_TEST_ISOLATED"
 
