@@ -19,16 +19,10 @@ What int8 covers, and why (measured with the shipped model on 7-Scenes frames 40
   (tiny, at 1/32 resolution) stays float32.
 The ONNX files live in a temporary folder only while OpenVINO reads them.
 
-Known issue, cause not found: a process that built int8 networks three times (the test suite did: a
-CLI test and two backend tests) crashed a little later with a segmentation fault in unrelated Python
-code, in every run; float32 OpenVINO builds never did, nor a single int8 build per process
-(``scvo run``, ``scvo depth``). Running NNCF in a child process, static batch-one shapes and
-releasing the OpenVINO objects in order (``close``) did not stop it. The tests that build int8
-networks therefore run each in a fresh interpreter (``@pytest.mark.isolated``, tests/conftest.py).
-The crash is deterministic: it needs a float32 and an int8 build of one model in one test, then, in a
-later test, a child process exiting while a Python-level SIGCHLD handler is installed (torch's
-DataLoader installs one for good when it first starts workers); with SIGCHLD at its default it does
-not happen. The library at fault is not found (README, *Networks*).
+OpenVINO's CPU plugin swaps the calling thread's alternate signal stack and, when two of its plugins
+are released out of order, leaves a freed buffer there; Python's signal handlers then write into
+freed memory (a segmentation fault later, in unrelated code). Building and closing run inside
+``depth.signal_stack.keep_signal_stack``, which puts the thread's stack back.
 """
 
 from __future__ import annotations
@@ -48,6 +42,7 @@ from depth.inference_opt import fuse_conv_bn
 from depth.subpixel_decoder import subpixel_decoder
 from depth.onnx_backend import _DepthAndDescriptor
 from depth.pose_net import PoseNet
+from depth.signal_stack import keep_signal_stack
 
 OV_PRECISIONS = ("float32", "int8")
 # NNCF ignored scopes (regular expressions on the ONNX node names). DepthNet: every node but the
@@ -116,6 +111,12 @@ class OpenVinoNets:
         cal = check_calibration(calibration, cfg.height, cfg.width) if precision == "int8" else None
         nncf = _require_nncf() if precision == "int8" else None
         self.precision = precision
+        self._core, self._compiled, self._depth, self._pose = None, [], None, None
+        # OpenVINO's CPU plugin swaps this thread's alternate signal stack (depth.signal_stack)
+        with keep_signal_stack():
+            self._build(ov, nncf, depth_net, pose_net, cfg, cal, threads)
+
+    def _build(self, ov, nncf, depth_net, pose_net, cfg, cal, threads) -> None:
         # the core, the compiled models and their requests are kept, to be released in the reverse
         # order of their making (close), not in whatever order the garbage collector picks
         self._core = core = ov.Core()
@@ -148,12 +149,13 @@ class OpenVinoNets:
 
     def close(self) -> None:
         """Releases the requests, then the compiled models, then the core (idempotent)."""
-        for name in ("_pose", "_depth"):
-            if getattr(self, name, None) is not None:
-                setattr(self, name, None)
-        while getattr(self, "_compiled", None):
-            self._compiled.pop()
-        self._core = None
+        with keep_signal_stack():  # a compiled model's destruction sets the signal stack it saved
+            for name in ("_pose", "_depth"):
+                if getattr(self, name, None) is not None:
+                    setattr(self, name, None)
+            while getattr(self, "_compiled", None):
+                self._compiled.pop()
+            self._core = None
 
     def __del__(self):
         self.close()

@@ -48,7 +48,6 @@ def test_writes_a_depth_folder_for_a_slice_of_a_real_sequence(tmp_path, ckpt, sh
     assert (out / "depth" / f"{ids[0]}.png").stat().st_mtime_ns == mtime
 
 
-@pytest.mark.isolated  # int8 builds: tests/conftest.py
 def test_int8_openvino_depth_is_close_to_float32(tmp_path, ckpt, shared_data):
     pytest.importorskip("openvino")
     pytest.importorskip("nncf")

@@ -43,7 +43,6 @@ def test_float32_equals_torch(nets, frames):
     np.testing.assert_allclose(ov_pred.descriptor(frames), a.descriptor, atol=1e-5)
 
 
-@pytest.mark.isolated  # int8 builds: tests/conftest.py
 def test_int8_shipped_model_depth_within_one_percent_on_held_out_frames(shared_data):
     """Calibrated on frames 0-199 of the 7-Scenes excerpt, compared on 400-499 (measured: depth
     0.07 % from float32 on average; with the whole decoder quantised too it moved by 50-67 %)."""
@@ -81,7 +80,6 @@ def test_int8_needs_calibration_and_the_openvino_backend(nets, frames):
         DepthPredictor(nets, device="cpu", backend="openvino", precision="bfloat16")
 
 
-@pytest.mark.isolated  # int8 builds: tests/conftest.py
 def test_int8_runs_with_a_depth_net_alone(nets, frames):
     pred = DepthPredictor(nets[0], device="cpu", backend="openvino", precision="int8", calibration=frames)
     assert pred.predict_depth(frames[:2])[0].shape == (2, 80, 120)

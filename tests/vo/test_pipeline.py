@@ -223,7 +223,6 @@ def test_monocular_mode_runs_end_to_end_with_a_random_checkpoint(synth, tmp_path
     assert load_config(VOConfig, tmp_path / "out" / "config.yaml").net.checkpoint == str(ckpt)
 
 
-@pytest.mark.isolated  # int8 builds: tests/conftest.py
 def test_monocular_mode_with_the_int8_openvino_backend(synth, tmp_path):
     """net.backend=openvino, net.precision=int8: the predictor calibrates on frames spread over the
     sequence itself and the run is saved with those settings."""
