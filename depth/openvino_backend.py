@@ -111,7 +111,7 @@ class OpenVinoNets:
         cal = check_calibration(calibration, cfg.height, cfg.width) if precision == "int8" else None
         nncf = _require_nncf() if precision == "int8" else None
         self.precision = precision
-        self._core, self._compiled, self._depth, self._pose = None, [], None, None
+        self._core, self._compiled, self._depth, self._pose = None, [], None, None  # what close() releases
         # OpenVINO's CPU plugin swaps this thread's alternate signal stack (depth.signal_stack)
         with keep_signal_stack():
             self._build(ov, nncf, depth_net, pose_net, cfg, cal, threads)
@@ -120,11 +120,9 @@ class OpenVinoNets:
         # the core, the compiled models and their requests are kept, to be released in the reverse
         # order of their making (close), not in whatever order the garbage collector picks
         self._core = core = ov.Core()
-        self._compiled: list = []
         config = {"PERFORMANCE_HINT": "LATENCY", "INFERENCE_NUM_THREADS": int(threads or torch.get_num_threads())}
         x = torch.from_numpy(cal[:1]) if cal is not None else \
             torch.rand(1, 3, cfg.height, cfg.width, generator=torch.Generator().manual_seed(0))
-        self._pose = None
         with tempfile.TemporaryDirectory(prefix="scvo-ov-") as tmp, torch.inference_mode():
             path = Path(tmp) / "depth.onnx"
             # the decoder without its upsampled maps (depth.subpixel_decoder): exact, 7 ms less here
